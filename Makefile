@@ -1,0 +1,35 @@
+# The two commands of the README's quick start are `make demo` and `make test`; each sets
+# up what it needs by itself (scripts/setup.sh is idempotent and quick when nothing changed).
+.PHONY: setup demo test lint typecheck unit bench bench-renderer clean
+
+VENV := .venv/bin
+
+setup:
+	@scripts/setup.sh
+
+demo: setup
+	@$(VENV)/nerfhub demo
+
+test:
+	@scripts/setup.sh --browser
+	$(VENV)/ruff check .
+	scripts/typecheck.sh
+	$(VENV)/pytest
+
+lint:
+	$(VENV)/ruff check .
+	$(VENV)/ruff format --check .
+
+typecheck:
+	scripts/typecheck.sh
+
+unit:
+	$(VENV)/pytest -m "not slow and not browser"
+
+bench-renderer: setup
+	$(VENV)/python benchmarks/bench_renderer.py
+
+bench: bench-renderer
+
+clean:
+	rm -rf .venv client/node_modules .pytest_cache .mypy_cache .ruff_cache

@@ -1,0 +1,177 @@
+"""The ``nerfhub`` console script: one command, subcommands per job (DESIGN §4).
+
+This module only builds the argument parser and dispatches. Each subcommand's handler
+lives with the package it drives and is imported when that subcommand runs, so
+``nerfhub serve`` on a serving node never imports JAX or the offline pipeline.
+
+Exit status: 0 success, 2 bad input (any ``NerfhubError``, or a usage error), 130 when
+interrupted.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+from nerfhub import __version__
+from nerfhub.errors import NerfhubError
+
+Handler = Callable[[argparse.Namespace], int]
+
+
+def _handler(module: str, name: str) -> Handler:
+    """A handler that imports ``module`` only when the subcommand actually runs."""
+
+    def run(args: argparse.Namespace) -> int:
+        fn: Handler = getattr(importlib.import_module(module), name)
+        return fn(args)
+
+    return run
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {value}")
+    return value
+
+
+def _bits(text: str) -> int:
+    value = _positive_int(text)
+    if value > 8:
+        raise argparse.ArgumentTypeError(f"bit depth must be 1..8, got {value}")
+    return value
+
+
+def build_parser() -> argparse.ArgumentParser:
+    fmt = argparse.RawDescriptionHelpFormatter
+    parser = argparse.ArgumentParser(
+        prog="nerfhub",
+        description=(
+            "Context-aware serving of neural 3D scenes (MobileNeRF-style: mesh, feature "
+            "textures, tiny MLP).\nEach subcommand has its own --help."
+        ),
+        formatter_class=fmt,
+    )
+    parser.add_argument("--version", action="version", version=f"nerfhub {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+
+    # -- demo ---------------------------------------------------------------------------
+    demo = sub.add_parser(
+        "demo",
+        help="the main job on the embedded default scene",
+        description=(
+            "Build the built-in procedural scene into the nerfhub home folder if it is not "
+            "there yet, and list it.\nNeeds no network and no shared data."
+        ),
+        formatter_class=fmt,
+    )
+    demo.add_argument(
+        "--home",
+        type=Path,
+        default=None,
+        help="where the demo keeps its files (default: $NERFHUB_HOME or ~/.cache/nerfhub)",
+    )
+    demo.set_defaults(func=_handler("nerfhub.offline.commands", "cmd_demo"))
+
+    # -- data ---------------------------------------------------------------------------
+    data = sub.add_parser("data", help="inspect datasets; write the built-in scene")
+    data_sub = data.add_subparsers(dest="data_command", metavar="SUBCOMMAND", required=True)
+    info = data_sub.add_parser(
+        "info",
+        help="what a dataset folder holds",
+        description=(
+            "Print a dataset folder's layout (Blender or LLFF), scene type, images per split, "
+            "resolution, focal length and near/far bounds. Every image header is checked."
+        ),
+    )
+    info.add_argument("data_dir", type=Path, metavar="DATA_DIR")
+    info.add_argument("--json", action="store_true", help="print JSON instead of a table")
+    info.set_defaults(func=_handler("nerfhub.offline.commands", "cmd_data_info"))
+
+    builtin = data_sub.add_parser(
+        "builtin",
+        help="write the built-in procedural scene (Blender layout)",
+        description=(
+            "Render the built-in procedural scene (textured, thin and view-dependent "
+            "objects) with nerfhub's own ray tracer and write it in the Blender / "
+            "NeRF-synthetic layout. The folder appears complete or not at all."
+        ),
+    )
+    builtin.add_argument("--out", type=Path, required=True, metavar="DIR")
+    builtin.add_argument("--size", type=_positive_int, default=None, help="image side in pixels")
+    builtin.add_argument("--train", type=_positive_int, default=None, help="training views")
+    builtin.add_argument("--val", type=_positive_int, default=None, help="validation views")
+    builtin.add_argument("--test", type=_positive_int, default=None, help="test views")
+    builtin.set_defaults(func=_handler("nerfhub.offline.commands", "cmd_data_builtin"))
+
+    # -- render -------------------------------------------------------------------------
+    render = sub.add_parser(
+        "render",
+        help="reference renders of a representation, one PNG per dataset view",
+        description=(
+            "Render a representation folder exactly as the browser viewer will (deferred, "
+            "nearest texels, binary alpha, 2x supersampled coverage, white background), one "
+            "PNG per view, named after the dataset's image files so they can be scored "
+            "against ground truth."
+        ),
+    )
+    render.add_argument("--rep", type=Path, required=True, metavar="DIR", help="representation")
+    render.add_argument("--out", type=Path, required=True, metavar="DIR")
+    render.add_argument(
+        "--data",
+        type=Path,
+        default=None,
+        metavar="DATA_DIR",
+        help="take cameras from this dataset (default: those stored in the representation)",
+    )
+    render.add_argument("--split", default="test", help="which split's views (default: test)")
+    render.add_argument("--every", type=_positive_int, default=1, help="every K-th view")
+    render.add_argument("--width", type=_positive_int, default=None, help="MLP width (default: widest)")
+    render.add_argument("--bits", type=_bits, default=8, help="feature bit depth 1..8 (default 8)")
+    render.add_argument(
+        "--score",
+        action="store_true",
+        help="with --data: also print PSNR/SSIM against the dataset's images (scores.json)",
+    )
+    render.set_defaults(func=_handler("nerfhub.offline.commands", "cmd_render"))
+
+    # -- export -------------------------------------------------------------------------
+    export = sub.add_parser(
+        "export",
+        help="write one variant in MobileNeRF's own viewer layout",
+        description=(
+            "Write shape0.obj, shape0.pngfeat0.png, shape0.pngfeat1.png and mlp.json for one "
+            "(width, bit depth) of a representation, readable by MobileNeRF's viewer."
+        ),
+    )
+    export.add_argument("--rep", type=Path, required=True, metavar="DIR")
+    export.add_argument("--out", type=Path, required=True, metavar="DIR")
+    export.add_argument("--width", type=_positive_int, default=None)
+    export.add_argument("--bits", type=_bits, default=8)
+    export.set_defaults(func=_handler("nerfhub.offline.commands", "cmd_export"))
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        code: int = args.func(args)
+    except NerfhubError as exc:
+        print(f"nerfhub: error: {exc}", file=sys.stderr)
+        return exc.exit_code
+    except KeyboardInterrupt:
+        print("nerfhub: interrupted", file=sys.stderr)
+        return 130
+    return code
+
+
+if __name__ == "__main__":  # pragma: no cover
+    raise SystemExit(main())

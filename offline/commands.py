@@ -1,0 +1,148 @@
+"""Handlers of the offline subcommands (``demo``, ``data``, ``render``, ``export``).
+
+``nerfhub.cli`` imports this module only when one of these subcommands runs. Handlers
+validate at the edge, do the work through the library modules, and raise typed errors
+(exit status 2) for bad input; nothing they write appears half-way.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+from pathlib import Path
+
+from nerfhub.atomic import atomic_directory
+from nerfhub.errors import InputError
+from nerfhub.offline.dataset import Frame, load_dataset
+from nerfhub.offline.progress import callback, progress_bar
+
+
+def default_home() -> Path:
+    env = os.environ.get("NERFHUB_HOME")
+    return Path(env).expanduser() if env else Path.home() / ".cache" / "nerfhub"
+
+
+def cmd_data_info(args: argparse.Namespace) -> int:
+    from nerfhub.offline.datainfo import describe, format_info
+
+    info = describe(load_dataset(args.data_dir, load_images=False))
+    print(json.dumps(info, indent=2) if args.json else format_info(info))
+    return 0
+
+
+def cmd_data_builtin(args: argparse.Namespace) -> int:
+    from dataclasses import replace
+
+    from nerfhub.offline.builtin import BuiltinSceneConfig, write_builtin_scene
+
+    config = BuiltinSceneConfig()
+    overrides = {
+        "size": args.size,
+        "n_train": args.train,
+        "n_val": args.val,
+        "n_test": args.test,
+    }
+    config = replace(config, **{k: v for k, v in overrides.items() if v is not None})
+    total = config.n_train + config.n_val + config.n_test
+    t0 = time.perf_counter()
+    with progress_bar(total, "rendering built-in scene", "view") as bar:
+        out = write_builtin_scene(args.out, config, progress=callback(bar))
+    print(f"wrote {total} views ({config.size}x{config.size}) to {out} in "
+          f"{time.perf_counter() - t0:.1f} s")
+    return 0
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    from nerfhub.offline.builtin import BuiltinSceneConfig, write_builtin_scene
+    from nerfhub.offline.datainfo import describe, format_info
+
+    home = args.home if args.home is not None else default_home()
+    scene_dir = home / "scenes" / "builtin"
+    if not (scene_dir / "transforms_train.json").exists():
+        config = BuiltinSceneConfig()
+        total = config.n_train + config.n_val + config.n_test
+        print(f"building the built-in scene into {scene_dir} ...")
+        with progress_bar(total, "rendering built-in scene", "view") as bar:
+            write_builtin_scene(scene_dir, config, progress=callback(bar))
+    else:
+        print(f"the built-in scene is already built in {scene_dir}")
+    print(format_info(describe(load_dataset(scene_dir, load_images=False))))
+    print(
+        "\nnext: `nerfhub data info DIR` inspects any dataset; training, serving and the "
+        "viewer arrive with the build/serve issues (see README)."
+    )
+    return 0
+
+
+def _frames_for(args: argparse.Namespace, rep_frames: tuple[Frame, ...]) -> tuple[Frame, ...]:
+    frames = tuple(f for f in rep_frames if f.split == args.split)
+    if not frames:
+        known = sorted({f.split for f in rep_frames}) or ["none"]
+        raise InputError(
+            f"{args.rep}: the representation stores no {args.split!r} cameras "
+            f"(it has: {', '.join(known)}); pass --data DATA_DIR to take cameras from a dataset"
+        )
+    return frames
+
+
+def cmd_render(args: argparse.Namespace) -> int:
+    from nerfhub.offline.images import write_png
+    from nerfhub.offline.metrics import score_set
+    from nerfhub.offline.render import SceneRenderer
+    from nerfhub.offline.representation import Representation
+
+    if args.score and args.data is None:
+        raise InputError("--score needs --data DATA_DIR (the ground-truth images)")
+    rep = Representation.load(args.rep)
+    targets = None
+    if args.data is not None:
+        ds = load_dataset(args.data, splits=(args.split,), load_images=args.score)
+        split = ds.split(args.split)
+        frames = split.frames
+        targets = split.images
+    else:
+        frames = _frames_for(args, rep.frames)
+    picked = list(range(0, len(frames), args.every))
+    renderer = SceneRenderer.for_variant(rep, width=args.width, bits=args.bits)
+    width = renderer.mlp.width
+    images = []
+    scores = None
+    t0 = time.perf_counter()
+    with atomic_directory(args.out) as tmp, progress_bar(len(picked), "rendering", "view") as bar:
+        for k in picked:
+            frame = frames[k]
+            rgb = renderer.render(frame.camera).rgb
+            write_png(tmp / frame.image_name, rgb)
+            images.append(rgb)
+            bar.update(1)
+        manifest: dict[str, object] = {
+            "representation": str(args.rep),
+            "width": width,
+            "bits": args.bits,
+            "split": args.split,
+            "every": args.every,
+            "views": [frames[k].image_name for k in picked],
+            "seconds": time.perf_counter() - t0,
+        }
+        if targets is not None:
+            scores = score_set(images, (targets[k] for k in picked))
+            manifest["scores"] = scores.to_json()
+            (tmp / "scores.json").write_text(json.dumps(scores.to_json(), indent=1))
+        (tmp / "render.json").write_text(json.dumps(manifest, indent=1))
+    print(f"rendered {len(picked)} {args.split} views at width {width}, {args.bits} bits "
+          f"into {args.out} in {time.perf_counter() - t0:.1f} s")
+    if scores is not None:
+        print(f"PSNR {scores.mean_psnr:.2f} dB, SSIM {scores.mean_ssim:.4f} "
+              f"(mean over {len(picked)} views; per view in scores.json)")
+    return 0
+
+
+def cmd_export(args: argparse.Namespace) -> int:
+    from nerfhub.offline.representation import Representation
+
+    rep = Representation.load(args.rep)
+    out = rep.export_mobilenerf(args.out, width=args.width, bits=args.bits)
+    print(f"wrote MobileNeRF layout to {out}")
+    return 0

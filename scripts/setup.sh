@@ -1,0 +1,73 @@
+#!/usr/bin/env bash
+# Idempotent environment setup used by `make demo`, `make test` and the Dockerfile.
+#
+#   scripts/setup.sh            virtualenv + locked Python deps + nerfhub (editable) + client npm deps
+#   scripts/setup.sh --browser  ... and Debian's chromium for the browser tests (apt-get, as root)
+#   scripts/setup.sh --serve    lean serving node: only the server's locked deps (no JAX)
+#
+# Each step is skipped when its inputs (lock files, pyproject.toml, package-lock.json) are
+# unchanged since the last successful run (stamp files under .venv/ and client/node_modules/).
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+want_browser=0
+lock=requirements/dev.lock
+for arg in "$@"; do
+  case "$arg" in
+    --browser) want_browser=1 ;;
+    --serve) lock=requirements/serve.lock ;;
+    *) echo "setup.sh: unknown option $arg" >&2; exit 2 ;;
+  esac
+done
+
+PYTHON=${PYTHON:-python3}
+if ! "$PYTHON" -c 'import sys; sys.exit(0 if sys.version_info >= (3, 11) else 1)' 2>/dev/null; then
+  echo "setup.sh: nerfhub needs Python >= 3.11 (found: $("$PYTHON" --version 2>&1)); set PYTHON=..." >&2
+  exit 2
+fi
+
+hash_of() { cat "$@" | sha256sum | cut -d' ' -f1; }
+
+# -- Python ------------------------------------------------------------------------------
+if [ ! -x .venv/bin/python ]; then
+  echo "==> creating virtualenv .venv"
+  "$PYTHON" -m venv .venv
+fi
+py_stamp=.venv/.nerfhub-$(basename "$lock").stamp
+py_hash=$(hash_of "$lock" pyproject.toml)
+if [ "$(cat "$py_stamp" 2>/dev/null)" != "$py_hash" ]; then
+  echo "==> installing Python dependencies from $lock"
+  .venv/bin/python -m pip install --quiet --upgrade pip
+  .venv/bin/python -m pip install --quiet -r "$lock"
+  .venv/bin/python -m pip install --quiet --no-deps --no-build-isolation -e . \
+    || .venv/bin/python -m pip install --quiet --no-deps -e .
+  echo "$py_hash" > "$py_stamp"
+fi
+
+# -- client (three.js, pinned with its lock file) -----------------------------------------
+if [ -f client/package-lock.json ]; then
+  if ! command -v npm >/dev/null 2>&1; then
+    echo "setup.sh: npm not found; install Node.js (Debian: apt-get install nodejs npm)" >&2
+    exit 2
+  fi
+  js_stamp=client/node_modules/.nerfhub.stamp
+  js_hash=$(hash_of client/package.json client/package-lock.json)
+  if [ "$(cat "$js_stamp" 2>/dev/null)" != "$js_hash" ]; then
+    echo "==> npm ci in client/"
+    (cd client && npm ci --no-audit --no-fund --loglevel=error)
+    echo "$js_hash" > "$js_stamp"
+  fi
+fi
+
+# -- Debian's chromium for the browser tests ----------------------------------------------
+if [ "$want_browser" = 1 ] && [ ! -x /usr/bin/chromium ]; then
+  if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then
+    echo "==> apt-get install chromium"
+    export DEBIAN_FRONTEND=noninteractive
+    apt-get update -qq
+    apt-get install -y -qq --no-install-recommends chromium >/dev/null
+  else
+    echo "setup.sh: /usr/bin/chromium is missing; as root run: apt-get install chromium" >&2
+    exit 2
+  fi
+fi

@@ -1,0 +1,1 @@
+"""The aiohttp edge/origin server. Never imports JAX or the offline pipeline."""
