@@ -47,7 +47,10 @@ def make_scene(n_triangles: int, seed: int = 0) -> tuple[Mesh, FeatureAtlas]:
     verts = (
         centre[:, None, :]
         + half[:, None, None]
-        * (corners[None, :, 0:1] * tangent[:, None, :] + corners[None, :, 1:2] * bitangent[:, None, :])
+        * (
+            corners[None, :, 0:1] * tangent[:, None, :]
+            + corners[None, :, 1:2] * bitangent[:, None, :]
+        )
     ).reshape(-1, 3)
     # atlas: quads in a grid of PATCH×PATCH patches, UVs at the patch's outer texel centres
     per_row = int(np.ceil(np.sqrt(n_quads)))
@@ -67,7 +70,9 @@ def make_scene(n_triangles: int, seed: int = 0) -> tuple[Mesh, FeatureAtlas]:
         axis=1,
     ).reshape(-1, 2)
     base = (q * 4)[:, None]
-    faces = np.concatenate([base + [0, 1, 2], base + [0, 2, 3]], axis=1).reshape(-1, 3)
+    faces = np.concatenate(
+        [base + np.array([0, 1, 2]), base + np.array([0, 2, 3])], axis=1
+    ).reshape(-1, 3)
     feats = rng.random((side, side, 8))
     alpha = rng.random((side, side)) > 0.25
     return Mesh(verts, uv, faces), FeatureAtlas.from_float(feats, alpha)

@@ -133,7 +133,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     render.add_argument("--split", default="test", help="which split's views (default: test)")
     render.add_argument("--every", type=_positive_int, default=1, help="every K-th view")
-    render.add_argument("--width", type=_positive_int, default=None, help="MLP width (default: widest)")
+    render.add_argument(
+        "--width", type=_positive_int, default=None, help="MLP width (default: widest)"
+    )
     render.add_argument("--bits", type=_bits, default=8, help="feature bit depth 1..8 (default 8)")
     render.add_argument(
         "--score",

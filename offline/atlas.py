@@ -30,12 +30,16 @@ class FeatureAtlas:
         for name in ("feat0", "feat1"):
             a = np.asarray(getattr(self, name))
             if a.dtype != np.uint8 or a.ndim != 3 or a.shape[2] != 4:
-                raise InputError(f"{name} must be an (H, W, 4) uint8 image, got {a.dtype} {a.shape}")
+                raise InputError(
+                    f"{name} must be an (H, W, 4) uint8 image, got {a.dtype} {a.shape}"
+                )
             a = np.ascontiguousarray(a)
             a.setflags(write=False)
             object.__setattr__(self, name, a)
         if self.feat0.shape != self.feat1.shape:
-            raise InputError(f"feat0 {self.feat0.shape} and feat1 {self.feat1.shape} differ in size")
+            raise InputError(
+                f"feat0 {self.feat0.shape} and feat1 {self.feat1.shape} differ in size"
+            )
 
     @property
     def height(self) -> int:

@@ -55,12 +55,18 @@ class Camera:
         if not isinstance(other, Camera):
             return NotImplemented
         return (self.width, self.height, self.fx, self.fy, self.cx, self.cy) == (
-            other.width, other.height, other.fx, other.fy, other.cx, other.cy
+            other.width,
+            other.height,
+            other.fx,
+            other.fy,
+            other.cx,
+            other.cy,
         ) and bool(np.array_equal(self.c2w, other.c2w))
 
     def __hash__(self) -> int:
-        return hash((self.width, self.height, self.fx, self.fy, self.cx, self.cy,
-                     self.c2w.tobytes()))
+        return hash(
+            (self.width, self.height, self.fx, self.fy, self.cx, self.cy, self.c2w.tobytes())
+        )
 
     # -- derived quantities -------------------------------------------------------------
     @property

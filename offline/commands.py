@@ -49,8 +49,10 @@ def cmd_data_builtin(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     with progress_bar(total, "rendering built-in scene", "view") as bar:
         out = write_builtin_scene(args.out, config, progress=callback(bar))
-    print(f"wrote {total} views ({config.size}x{config.size}) to {out} in "
-          f"{time.perf_counter() - t0:.1f} s")
+    print(
+        f"wrote {total} views ({config.size}x{config.size}) to {out} in "
+        f"{time.perf_counter() - t0:.1f} s"
+    )
     return 0
 
 
@@ -131,11 +133,15 @@ def cmd_render(args: argparse.Namespace) -> int:
             manifest["scores"] = scores.to_json()
             (tmp / "scores.json").write_text(json.dumps(scores.to_json(), indent=1))
         (tmp / "render.json").write_text(json.dumps(manifest, indent=1))
-    print(f"rendered {len(picked)} {args.split} views at width {width}, {args.bits} bits "
-          f"into {args.out} in {time.perf_counter() - t0:.1f} s")
+    print(
+        f"rendered {len(picked)} {args.split} views at width {width}, {args.bits} bits "
+        f"into {args.out} in {time.perf_counter() - t0:.1f} s"
+    )
     if scores is not None:
-        print(f"PSNR {scores.mean_psnr:.2f} dB, SSIM {scores.mean_ssim:.4f} "
-              f"(mean over {len(picked)} views; per view in scores.json)")
+        print(
+            f"PSNR {scores.mean_psnr:.2f} dB, SSIM {scores.mean_ssim:.4f} "
+            f"(mean over {len(picked)} views; per view in scores.json)"
+        )
     return 0
 
 

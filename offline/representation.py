@@ -65,7 +65,9 @@ class Representation:
         frames = tuple(f for f in self.frames if f.split == split)
         if not frames:
             known = sorted({f.split for f in self.frames}) or ["none"]
-            raise InputError(f"representation has no {split!r} cameras (it has: {', '.join(known)})")
+            raise InputError(
+                f"representation has no {split!r} cameras (it has: {', '.join(known)})"
+            )
         return frames
 
     # -- folder I/O ---------------------------------------------------------------------
@@ -97,7 +99,9 @@ class Representation:
             raise RepresentationError(f"{folder}: not a representation folder")
         for name in _FILES:
             if not (folder / name).is_file():
-                raise RepresentationError(f"{folder / name}: missing (not a complete representation)")
+                raise RepresentationError(
+                    f"{folder / name}: missing (not a complete representation)"
+                )
         header = _read_json(folder / "representation.json")
         if header.get("format") != FORMAT_NAME:
             raise RepresentationError(f"{folder / 'representation.json'}: not a {FORMAT_NAME} file")

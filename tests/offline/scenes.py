@@ -16,19 +16,27 @@ def head_on_camera(size: int = SIZE, distance: float = 2.0) -> Camera:
     """Camera on +Z looking at the origin, +Y up; the square [-1, 1]² at z = 0 spans pixels
     4..12 of a 16-pixel image (focal 8 px at distance 2)."""
     f = size / 2.0
-    return Camera(size, size, f, f, size / 2, size / 2, look_at(
-        np.array([0.0, 0.0, distance]), np.zeros(3), np.array([0.0, 1.0, 0.0])
-    ))
+    return Camera(
+        size,
+        size,
+        f,
+        f,
+        size / 2,
+        size / 2,
+        look_at(np.array([0.0, 0.0, distance]), np.zeros(3), np.array([0.0, 1.0, 0.0])),
+    )
 
 
-def quad(
-    z: float = 0.0, half: float = 1.0, shift: tuple[float, float] = (0.0, 0.0)
-) -> Mesh:
+def quad(z: float = 0.0, half: float = 1.0, shift: tuple[float, float] = (0.0, 0.0)) -> Mesh:
     """The square [-half, half]² (+shift) at height z, UVs covering the whole atlas."""
     sx, sy = shift
     v = np.array(
-        [[-half + sx, -half + sy, z], [half + sx, -half + sy, z], [half + sx, half + sy, z],
-         [-half + sx, half + sy, z]],
+        [
+            [-half + sx, -half + sy, z],
+            [half + sx, -half + sy, z],
+            [half + sx, half + sy, z],
+            [-half + sx, half + sy, z],
+        ],
         np.float32,
     )
     uv = np.array([[0, 0], [1, 0], [1, 1], [0, 1]], np.float32)

@@ -16,13 +16,24 @@ def noisy_pair(seed: int, shape: tuple[int, ...], sigma: float) -> tuple[np.ndar
     return a, np.clip(a + sigma * rng.standard_normal(shape), 0, 1)
 
 
-@pytest.mark.parametrize(("seed", "shape", "sigma"), [
-    (0, (32, 40, 3), 0.05), (1, (64, 64, 3), 0.2), (2, (20, 25), 0.01), (3, (11, 11, 3), 0.1),
-])
+@pytest.mark.parametrize(
+    ("seed", "shape", "sigma"),
+    [
+        (0, (32, 40, 3), 0.05),
+        (1, (64, 64, 3), 0.2),
+        (2, (20, 25), 0.01),
+        (3, (11, 11, 3), 0.1),
+    ],
+)
 def test_ssim_matches_scikit_image(seed: int, shape: tuple[int, ...], sigma: float) -> None:
     a, b = noisy_pair(seed, shape, sigma)
     ref = structural_similarity(
-        a, b, gaussian_weights=True, sigma=1.5, use_sample_covariance=False, data_range=1.0,
+        a,
+        b,
+        gaussian_weights=True,
+        sigma=1.5,
+        use_sample_covariance=False,
+        data_range=1.0,
         channel_axis=-1 if len(shape) == 3 else None,
     )
     assert ssim(a, b) == pytest.approx(ref, abs=1e-9)

@@ -39,8 +39,9 @@ def test_textured_quad_head_on_gives_each_texel_its_quadrant() -> None:
         ((8, 12), (8, 12)): (1, 1),
     }.items():
         block = out.rgb[rows[0] : rows[1], cols[0] : cols[1]]
-        np.testing.assert_allclose(block, np.broadcast_to(expected_colour(feats[tr, tc]), block.shape),
-                                   atol=1e-6)
+        np.testing.assert_allclose(
+            block, np.broadcast_to(expected_colour(feats[tr, tc]), block.shape), atol=1e-6
+        )
     assert np.all(out.coverage[4:12, 4:12] == 1.0)
 
 
@@ -123,8 +124,15 @@ def test_fan_around_a_vertex_on_a_sample_centre_covers_every_sample_once() -> No
 
 def test_near_plane_clips_instead_of_dropping() -> None:
     # a floor quad running from in front of the camera to behind it
-    cam = Camera(16, 16, 8, 8, 8, 8, look_at(np.array([0, 0, 0.5]), np.array([0, 0.0, -1.0]),
-                                              np.array([0, 1.0, 0])))
+    cam = Camera(
+        16,
+        16,
+        8,
+        8,
+        8,
+        8,
+        look_at(np.array([0, 0, 0.5]), np.array([0, 0.0, -1.0]), np.array([0, 1.0, 0])),
+    )
     floor = Mesh(
         np.array([[-2, -0.5, 1.0], [2, -0.5, 1.0], [2, -0.5, -4.0], [-2, -0.5, -4.0]], np.float32),
         np.array([[0, 0], [1, 0], [1, 1], [0, 1]], np.float32),
@@ -139,7 +147,9 @@ def test_rendering_is_deterministic_and_independent_of_band_count() -> None:
     rng = np.random.default_rng(3)
     n = 300
     verts = rng.uniform(-1, 1, (n * 3, 3)).astype(np.float32)
-    mesh = Mesh(verts, rng.uniform(0, 1, (n * 3, 2)).astype(np.float32), np.arange(n * 3).reshape(n, 3))
+    mesh = Mesh(
+        verts, rng.uniform(0, 1, (n * 3, 2)).astype(np.float32), np.arange(n * 3).reshape(n, 3)
+    )
     atlas = quadrant_atlas(transparent=(1, 0))
     cam = Camera(24, 20, 20, 20, 12, 10, look_at(np.array([0.5, -3.0, 1.0]), np.zeros(3)))
     results = [rasterize(mesh, cam, atlas.alpha, n_bands=b).texel for b in (1, 3, 7, 20)]
@@ -162,7 +172,9 @@ def test_width_and_bit_depth_pick_the_variant_mlp_and_atlas() -> None:
     wide = render_view(rep, cam).rgb
     narrow = render_view(rep, cam, width=16).rgb
     tuned_2 = render_view(rep, cam, width=16, bits=2).rgb
-    plain_2 = SceneRenderer(rep.mesh, truncate_bits(rep.atlas, 2), master.sliced(16)).render(cam).rgb
+    plain_2 = (
+        SceneRenderer(rep.mesh, truncate_bits(rep.atlas, 2), master.sliced(16)).render(cam).rgb
+    )
     assert not np.allclose(wide, narrow)
     assert not np.allclose(tuned_2, plain_2)
     np.testing.assert_array_equal(
@@ -173,6 +185,8 @@ def test_width_and_bit_depth_pick_the_variant_mlp_and_atlas() -> None:
 @pytest.mark.parametrize("supersample", [1, 2, 3])
 def test_supersampling_factor_keeps_interior_pixels(supersample: int) -> None:
     atlas = quadrant_atlas()
-    out = SceneRenderer(quad(), atlas, linear_mlp(), supersample=supersample).render(head_on_camera())
+    out = SceneRenderer(quad(), atlas, linear_mlp(), supersample=supersample).render(
+        head_on_camera()
+    )
     feats = np.concatenate([atlas.feat0, atlas.feat1], axis=-1)
     np.testing.assert_allclose(out.rgb[5, 5], expected_colour(feats[0, 0]), atol=1e-6)

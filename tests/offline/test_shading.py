@@ -32,7 +32,9 @@ def test_jax_and_numpy_shading_agree_with_the_renderer() -> None:
         return shade_pixels(xp, feats, xp.asarray(dirs), cov, params)
 
     np.testing.assert_allclose(run(np, renderer.atlas_flat, mlp), ref, atol=1e-6)
-    out = run(jnp, jnp.asarray(renderer.atlas_flat), jax.tree.map(jnp.asarray, weights_as_dict(mlp)))
+    out = run(
+        jnp, jnp.asarray(renderer.atlas_flat), jax.tree.map(jnp.asarray, weights_as_dict(mlp))
+    )
     np.testing.assert_allclose(np.asarray(out), ref, atol=1e-5)
 
 

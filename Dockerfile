@@ -1,0 +1,19 @@
+# nerfhub demo image: `docker build -t nerfhub . && docker run -p 8080:8080 nerfhub`
+# Everything is installed through the project's own files (scripts/setup.sh and the locks).
+FROM python:3.11-slim-bookworm
+
+RUN apt-get update \
+    && apt-get install -y --no-install-recommends make nodejs npm \
+    && rm -rf /var/lib/apt/lists/*
+
+WORKDIR /opt/nerfhub
+COPY . .
+RUN rm -rf .venv client/node_modules && scripts/setup.sh
+
+ENV PATH="/opt/nerfhub/.venv/bin:${PATH}" \
+    NERFHUB_HOME=/data
+VOLUME ["/data"]
+EXPOSE 8080
+# Until the server lands (issue #5) the demo builds and lists the built-in scene; then this
+# becomes `nerfhub demo --host 0.0.0.0 --port 8080`, serving the viewer on port 8080.
+CMD ["nerfhub", "demo"]
