@@ -20,6 +20,7 @@ from nerfhub.offline.atlas import FeatureAtlas
 from nerfhub.offline.camera import Camera
 from nerfhub.offline.mesh import Mesh
 from nerfhub.offline.mlp import MLPWeights
+from nerfhub.offline.pixels import block_mean_directions
 from nerfhub.offline.raster import Fragments, rasterize
 from nerfhub.offline.representation import Representation
 from nerfhub.offline.shading import gather_block_features, shade_pixels, to_blocks
@@ -66,26 +67,12 @@ class SceneRenderer:
         blocks = to_blocks(np, frags.texel, s).reshape(h * w, s * s)
         hit = np.flatnonzero((blocks >= 0).any(axis=1))
         feats, cov = gather_block_features(np, self.atlas_flat, blocks[hit])
-        dirs = self._block_directions(camera, hit, blocks[hit])
+        dirs = block_mean_directions(camera, hit, blocks[hit], s)
         rgb = np.ones((h * w, 3), np.float32)
         rgb[hit] = shade_pixels(np, feats, dirs, cov.astype(np.float32), self.mlp)
         coverage = np.zeros(h * w, np.float32)
         coverage[hit] = cov
         return RenderResult(rgb=rgb.reshape(h, w, 3), coverage=coverage.reshape(h, w))
-
-    def _block_directions(
-        self, camera: Camera, pixels: NDArray[np.intp], blocks: NDArray[np.int32]
-    ) -> NDArray[np.float32]:
-        """Mean unit view direction over each pixel's covered samples (empty ones as 0)."""
-        s = self.supersample
-        row, col = np.divmod(pixels, camera.width)
-        sub = np.arange(s, dtype=np.float64)
-        sy, sx = np.meshgrid(sub, sub, indexing="ij")  # sample order matches to_blocks
-        xs = (col[:, None] * s + sx.reshape(1, -1) + 0.5) / s
-        ys = (row[:, None] * s + sy.reshape(1, -1) + 0.5) / s
-        dirs = camera.directions_at(xs, ys).astype(np.float32)  # (N, s*s, 3)
-        covered = (blocks >= 0)[..., None]
-        return (dirs * covered).mean(axis=1)
 
 
 def render_view(

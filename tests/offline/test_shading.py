@@ -7,6 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from nerfhub.offline.mlp import MLPWeights, weights_as_dict
+from nerfhub.offline.pixels import block_mean_directions
 from nerfhub.offline.render import SceneRenderer
 from nerfhub.offline.shading import gather_block_features, shade_pixels, to_blocks
 from tests.offline.scenes import head_on_camera, quad, quadrant_atlas
@@ -17,7 +18,7 @@ def pixel_inputs(renderer: SceneRenderer) -> tuple[np.ndarray, np.ndarray, np.nd
     texel = renderer.fragments(cam).texel
     blocks = to_blocks(np, texel, 2).reshape(-1, 4)
     hit = np.flatnonzero((blocks >= 0).any(axis=1))
-    dirs = renderer._block_directions(cam, hit, blocks[hit])
+    dirs = block_mean_directions(cam, hit, blocks[hit], 2)
     return hit, blocks[hit], dirs
 
 

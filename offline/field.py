@@ -1,0 +1,484 @@
+"""Stage 1 of training: a dense-grid radiance field that gives the scene's geometry.
+
+Our CPU-feasible stand-in for MobileNeRF's continuous-opacity stage (paper §4; docs/
+training.md says why): a density grid and an RGB grid (DVGO-style, post-activation
+trilinear interpolation: ``σ = softplus(interp(raw) + shift)``), volume-rendered over a
+white background and fitted to the training images with Adam. Only its geometry is kept:
+marching cubes turns the density into the mesh (``offline/surface.py``), and the RGB grid
+seeds the texel features.
+
+Speed on 2 cores comes from not sampling empty space: samples are packed per ray to the
+occupied cells of an occupancy grid (the training masks' visual hull for synthetic scenes
+at the start, then the field's own density), coarse-to-fine (a coarse grid first, then
+trilinear upsampling to the final resolution).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from nerfhub.errors import InputError
+from nerfhub.offline.camera import Camera
+from nerfhub.offline.checkpoint import Checkpointer, TrainingDiverged, leaves, restore_like
+from nerfhub.offline.space import SceneSpace
+
+F32 = NDArray[np.float32]
+
+
+@dataclass(frozen=True)
+class FieldConfig:
+    """Stage-1 grid field. Every field is overridable from the CLI (``--field.NAME``)."""
+
+    #: grid nodes per side in the coarse phase
+    coarse_resolution: int = 48
+    #: grid nodes per side in the fine phase (the density marching cubes runs on)
+    resolution: int = 128
+    #: optimizer steps of each phase
+    coarse_steps: int = 300
+    fine_steps: int = 1500
+    #: rays per step
+    batch_rays: int = 4096
+    #: sample spacing along rays, in voxels of the current grid
+    step_voxels: float = 0.5
+    lr: float = 0.1
+    #: final learning rate as a fraction of ``lr`` (exponential decay per phase)
+    lr_final: float = 0.1
+    #: softplus shift: initial density is softplus(shift), i.e. nearly empty
+    density_shift: float = -6.0
+    #: total-variation weight on the density grid (smooth, floater-free geometry)
+    tv_weight: float = 1e-5
+    #: a cell is occupied when its alpha over one sample step exceeds this
+    occupancy_alpha: float = 1e-3
+    #: refresh the occupancy grid every this many steps
+    occupancy_every: int = 100
+    seed: int = 0
+    checkpoint_every: int = 200
+
+    def validate(self) -> FieldConfig:
+        if not 8 <= self.coarse_resolution <= self.resolution <= 1024:
+            raise InputError("field resolutions need 8 <= coarse_resolution <= resolution <= 1024")
+        for name in ("batch_rays", "checkpoint_every", "occupancy_every"):
+            if getattr(self, name) < 1:
+                raise InputError(f"field.{name} must be >= 1")
+        if self.coarse_steps < 0 or self.fine_steps < 0:
+            raise InputError("field step counts must be >= 0")
+        if not 0 < self.step_voxels <= 4 or self.lr <= 0:
+            raise InputError("field.step_voxels must be in (0, 4] and field.lr > 0")
+        return self
+
+
+@dataclass(frozen=True)
+class FieldResult:
+    density: F32  # (R, R, R) σ at the grid nodes, in 1 / space units
+    color: F32  # (R, R, R, 3) RGB in [0, 1]
+    space: SceneSpace
+    history: list[dict[str, Any]] = field(default_factory=list)
+    seconds: float = 0.0
+
+    @property
+    def resolution(self) -> int:
+        return int(self.density.shape[0])
+
+    @property
+    def voxel(self) -> float:
+        """Node spacing in space units (the largest side)."""
+        return float(max(h - lo for lo, h in zip(self.space.lo, self.space.hi, strict=True))) / (
+            self.resolution - 1
+        )
+
+    def surface_level(self, alpha: float = 0.5) -> float:
+        """The σ at which one voxel of material is ``alpha`` opaque (the iso level)."""
+        return -math.log(1.0 - alpha) / self.voxel
+
+
+# -- rays ---------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class RaySet:
+    """All training rays in space coordinates, with targets (host memory, float32)."""
+
+    origins: F32  # (N, 3) space coords
+    dirs: F32  # (N, 3) space coords (not unit)
+    t0: F32  # (N,)
+    t1: F32  # (N,)
+    target: F32  # (N, 3)
+
+    @classmethod
+    def build(cls, space: SceneSpace, cameras: list[Camera], images: list[F32]) -> RaySet:
+        os_, ds, t0s, t1s, rgbs = [], [], [], [], []
+        for cam, img in zip(cameras, images, strict=True):
+            d = cam.pixel_directions().reshape(-1, 3)
+            o = np.broadcast_to(cam.origin, d.shape)
+            o_s, d_s, t0, t1 = space.rays_to_space(o, d)
+            os_.append(o_s.astype(np.float32))
+            ds.append(d_s.astype(np.float32))
+            t0s.append(t0.astype(np.float32))
+            t1s.append(t1.astype(np.float32))
+            rgbs.append(np.asarray(img, np.float32).reshape(-1, 3))
+        return cls(*(np.concatenate(a) for a in (os_, ds, t0s, t1s, rgbs)))
+
+    def __len__(self) -> int:
+        return int(self.origins.shape[0])
+
+
+def visual_hull(
+    space: SceneSpace, res: int, cameras: list[Camera], alphas: list[F32], dilate: int = 1
+) -> NDArray[np.bool_]:
+    """Grid nodes whose projection is inside every mask it falls in (synthetic scenes)."""
+    from scipy.ndimage import binary_dilation, maximum_filter
+
+    g = np.linspace(0.0, 1.0, res)
+    unit = np.stack(np.meshgrid(g, g, g, indexing="ij"), -1).reshape(-1, 3)
+    world = space.to_world(space.from_unit(unit))
+    inside = np.ones(len(world), bool)
+    for cam, alpha in zip(cameras, alphas, strict=True):
+        a = maximum_filter(np.asarray(alpha) > 0.0, size=3)  # tolerate a pixel of error
+        p = (world - cam.origin) @ cam.c2w[:3, :3]
+        z = -p[:, 2]
+        ok = z > 1e-6
+        x = np.where(ok, cam.cx + cam.fx * p[:, 0] / np.where(ok, z, 1), -1)
+        y = np.where(ok, cam.cy - cam.fy * p[:, 1] / np.where(ok, z, 1), -1)
+        col, row = np.floor(x).astype(np.int64), np.floor(y).astype(np.int64)
+        seen = ok & (col >= 0) & (col < cam.width) & (row >= 0) & (row < cam.height)
+        hit = np.zeros(len(world), bool)
+        hit[seen] = a[row[seen], col[seen]]
+        inside &= hit | ~seen
+    occ = inside.reshape(res, res, res)
+    return binary_dilation(occ, iterations=dilate) if dilate else occ
+
+
+# -- the differentiable part (JAX) --------------------------------------------------------
+def _trilinear(grid: Any, pts: Any, res: int) -> Any:
+    """Interpolate ``grid`` (res³, C) at unit points (M, 3); node-centred (docs/formats.md)."""
+    import jax.numpy as jnp
+
+    x = jnp.clip(pts, 0.0, 1.0) * (res - 1)
+    i0 = jnp.clip(jnp.floor(x).astype(jnp.int32), 0, res - 2)
+    f = x - i0
+    out = 0.0
+    for dx in (0, 1):
+        wx = f[:, 0] if dx else 1.0 - f[:, 0]
+        for dy in (0, 1):
+            wy = f[:, 1] if dy else 1.0 - f[:, 1]
+            for dz in (0, 1):
+                wz = f[:, 2] if dz else 1.0 - f[:, 2]
+                idx = ((i0[:, 0] + dx) * res + (i0[:, 1] + dy)) * res + (i0[:, 2] + dz)
+                out = out + grid[idx] * (wx * wy * wz)[:, None]
+    return out
+
+
+def _make_step(res: int, shift: float, tv_weight: float, optimizer: Any) -> Callable[..., Any]:
+    import jax
+    import jax.numpy as jnp
+    import optax
+
+    def render(params: Any, pts: Any, delta: Any, ray: Any, start: Any, n_rays: int) -> Any:
+        """Flat samples sorted by ray: segmented exclusive cumsum gives transmittance."""
+        raw = _trilinear(params["grid"], pts, res)
+        sigma_delta = jax.nn.softplus(raw[:, 0] + shift) * delta
+        rgb = jax.nn.sigmoid(raw[:, 1:])
+
+        def combine(a: Any, b: Any) -> Any:
+            return b[0] + (1.0 - b[1]) * a[0], jnp.maximum(a[1], b[1])
+
+        inclusive, _ = jax.lax.associative_scan(combine, (sigma_delta, start))
+        trans = jnp.exp(-(inclusive - sigma_delta))
+        w = (1.0 - jnp.exp(-sigma_delta)) * trans
+        colour = jax.ops.segment_sum(w[:, None] * rgb, ray, num_segments=n_rays)
+        acc = jax.ops.segment_sum(w, ray, num_segments=n_rays)
+        return colour + (1.0 - acc)[:, None]
+
+    def tv(grid: Any) -> Any:
+        d = grid[:, 0].reshape(res, res, res)
+        return (
+            jnp.mean((d[1:] - d[:-1]) ** 2)
+            + jnp.mean((d[:, 1:] - d[:, :-1]) ** 2)
+            + jnp.mean((d[:, :, 1:] - d[:, :, :-1]) ** 2)
+        )
+
+    def loss_fn(params: Any, batch: dict[str, Any]) -> Any:
+        n_rays = batch["target"].shape[0]
+        rgb = render(params, batch["pts"], batch["delta"], batch["ray"], batch["start"], n_rays)
+        err = ((rgb - batch["target"]) ** 2).mean(-1) * batch["ray_mask"]
+        mse = err.sum() / jnp.maximum(batch["ray_mask"].sum(), 1.0)
+        return mse + tv_weight * tv(params["grid"]), mse
+
+    @jax.jit
+    def step(params: Any, opt_state: Any, batch: dict[str, Any]) -> Any:
+        (_, mse), grads = jax.value_and_grad(loss_fn, has_aux=True)(params, batch)
+        updates, opt_state = optimizer.update(grads, opt_state, params)
+        return optax.apply_updates(params, updates), opt_state, mse
+
+    return step
+
+
+def _refine(
+    grid: NDArray[np.float32], res_from: int, res_to: int, shift: float
+) -> NDArray[np.float32]:
+    """Trilinear upsampling, with per-voxel density rescaled to the smaller voxels."""
+    fine = _upsample(grid, res_from, res_to)
+    ratio = (res_from - 1) / (res_to - 1)
+    sigma = np.logaddexp(0.0, fine[:, 0].astype(np.float64) + shift) * ratio
+    fine[:, 0] = (np.log(np.expm1(np.maximum(sigma, 1e-12))) - shift).astype(np.float32)
+    return fine
+
+
+def _sigma_grid(grid: NDArray[np.float32], res: int, shift: float) -> NDArray[np.float32]:
+    raw = grid[:, 0].reshape(res, res, res).astype(np.float64) + shift
+    return np.logaddexp(0.0, raw).astype(np.float32)
+
+
+# -- sampling (host side) -----------------------------------------------------------------
+def _bucket(n: int, floor: int = 4096) -> int:
+    """Round ``n`` up to a power of two so jit sees few distinct shapes."""
+    b = floor
+    while b < n:
+        b *= 2
+    return b
+
+
+def _clip_to_occupied(
+    o: F32, d: F32, t0: F32, t1: F32, occ: NDArray[np.bool_], space: SceneSpace
+) -> tuple[F32, F32]:
+    """Narrow each ray's ``[t0, t1]`` to the bounding box of the occupied cells."""
+    res = occ.shape[0]
+    nz = [np.flatnonzero(occ.any(axis=tuple(a for a in range(3) if a != ax))) for ax in range(3)]
+    if any(len(n) == 0 for n in nz):
+        return t0, t0
+    lo_u = np.array([(n[0] - 0.5) / (res - 1) for n in nz])
+    hi_u = np.array([(n[-1] + 0.5) / (res - 1) for n in nz])
+    lo, hi = space.from_unit(lo_u), space.from_unit(hi_u)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        inv = 1.0 / np.where(np.abs(d) < 1e-12, 1e-12, d)
+        ta, tb = (lo - o) * inv, (hi - o) * inv
+    a = np.maximum(np.minimum(ta, tb).max(axis=-1), t0)
+    b = np.minimum(np.maximum(ta, tb).min(axis=-1), t1)
+    return a.astype(np.float32), b.astype(np.float32)
+
+
+def pack_samples(
+    rays: RaySet,
+    idx: NDArray[np.int64],
+    occ: NDArray[np.bool_],
+    space: SceneSpace,
+    step: float,
+    rng: np.random.Generator,
+    step_voxels: float = 0.5,
+) -> dict[str, NDArray[Any]]:
+    """The samples of rays ``idx`` that fall in occupied cells, flat and sorted by ray.
+
+    Rays with no occupied sample render pure white whatever the grid holds (zero gradient),
+    so they are dropped. Shapes are padded to buckets; padding has ``delta = 0``.
+    ``step`` is the sample spacing in space units; ``delta`` is reported in voxels
+    (``step_voxels``): the grid stores density per voxel, as DVGO does, so that opacity is
+    reachable in a few Adam steps whatever the resolution.
+    Returns ``pts`` (M, 3) unit coords, ``delta`` (M,), ``ray`` (M,) ray slot, ``start``
+    (M,) 1 at each ray's first sample, ``target`` (B', 3) and ``ray_mask`` (B',).
+    """
+    o, d = rays.origins[idx], rays.dirs[idx]
+    t0, t1 = _clip_to_occupied(o, d, rays.t0[idx], rays.t1[idx], occ, space)
+    dn = np.linalg.norm(d, axis=1)
+    span = np.maximum(t1 - t0, 0.0)
+    n_max = max(1, int(np.ceil(float((span * dn).max()) / step)) if len(idx) else 1)
+    k = np.arange(n_max, dtype=np.float32)
+    dt = (step / np.maximum(dn, 1e-9))[:, None]  # parameter step giving `step` space units
+    t = t0[:, None] + (k[None, :] + rng.random((len(idx), 1), dtype=np.float32)) * dt
+    valid = t < t1[:, None]
+    pts = o[:, None, :] + t[..., None] * d[:, None, :]
+    unit = space.to_unit(pts).astype(np.float32)
+    res = occ.shape[0]
+    cell = np.clip(np.rint(unit * (res - 1)).astype(np.int64), 0, res - 1)
+    valid &= occ[cell[..., 0], cell[..., 1], cell[..., 2]]
+    keep = np.flatnonzero(valid.any(axis=1))
+    (n_rays,) = keep.shape
+    ray_slot, sample = np.nonzero(valid[keep])  # row-major: sorted by ray, then by depth
+    m = len(ray_slot)
+    nb, mb = len(idx) + 1, _bucket(max(m, 1), 4096)  # fixed ray slots: one spare for padding
+    out_pts = np.zeros((mb, 3), np.float32)
+    out_pts[:m] = unit[keep[ray_slot], sample]
+    delta = np.zeros(mb, np.float32)
+    delta[:m] = step_voxels
+    ray = np.full(mb, nb - 1, np.int32)
+    ray[:m] = ray_slot
+    start = np.zeros(mb, np.float32)
+    start[:m] = np.r_[1.0, (np.diff(ray_slot) != 0).astype(np.float32)] if m else 0.0
+    start[m:] = 1.0
+    target = np.ones((nb, 3), np.float32)
+    target[:n_rays] = rays.target[idx[keep]]
+    ray_mask = np.zeros(nb, np.float32)
+    ray_mask[:n_rays] = 1.0
+    return {
+        "pts": out_pts,
+        "delta": delta,
+        "ray": ray,
+        "start": start,
+        "target": target,
+        "ray_mask": ray_mask,
+    }
+
+
+# -- training -----------------------------------------------------------------------------
+def _upsample(grid: NDArray[np.float32], res_from: int, res_to: int) -> NDArray[np.float32]:
+    from scipy.ndimage import map_coordinates
+
+    g = np.linspace(0.0, res_from - 1.0, res_to)
+    coords = np.stack(np.meshgrid(g, g, g, indexing="ij"))
+    chans = [
+        map_coordinates(grid[:, c].reshape((res_from,) * 3), coords, order=1, mode="nearest")
+        for c in range(grid.shape[1])
+    ]
+    return np.stack([c.reshape(-1) for c in chans], 1).astype(np.float32)
+
+
+def train_field(
+    space: SceneSpace,
+    cameras: list[Camera],
+    images: list[F32],
+    config: FieldConfig,
+    *,
+    alphas: list[F32] | None = None,
+    progress: Callable[[int, int, dict[str, Any]], None] | None = None,
+    checkpointer: Checkpointer | None = None,
+) -> FieldResult:
+    """Fit the grid field to posed images (paper §4 stage "continuous training", our way).
+
+    ``alphas`` (synthetic scenes' masks) seed the occupancy with the visual hull.
+    """
+    import jax.numpy as jnp
+    import optax
+
+    config.validate()
+    t_start = time.perf_counter()
+    rays = RaySet.build(space, cameras, images)
+    if not np.any(rays.t1 > rays.t0):
+        raise InputError("no training ray crosses the scene bounds: check the poses and bounds")
+    phases = [
+        (config.coarse_resolution, config.coarse_steps),
+        (config.resolution, config.fine_steps),
+    ]
+    total = config.coarse_steps + config.fine_steps
+    extent = float(max(h - lo for lo, h in zip(space.lo, space.hi, strict=True)))
+
+    saved = checkpointer.load() if checkpointer is not None else None
+    done = 0
+    grid_np: NDArray[np.float32] | None = None
+    occ: NDArray[np.bool_] | None = None
+    opt_leaves: list[np.ndarray] | None = None
+    history: list[dict[str, Any]] = []
+    if saved is not None:
+        done, st, _ = saved
+        grid_np, occ, opt_leaves, history = st["grid"], st["occ"], st["opt"], list(st["history"])
+
+    first = 0
+    for res, steps in phases:
+        last = first + steps
+        if done >= last:  # finished before the checkpoint we resumed from
+            first = last
+            continue
+        step_len = config.step_voxels * extent / (res - 1)
+        if grid_np is None:
+            grid_np = np.zeros((res**3, 4), np.float32)
+        elif grid_np.shape[0] != res**3:  # coarse -> fine: fresh optimizer and occupancy
+            grid_np = _refine(
+                grid_np, round(grid_np.shape[0] ** (1 / 3)), res, config.density_shift
+            )
+            opt_leaves, occ = None, None
+        optimizer = optax.adam(optax.exponential_decay(config.lr, max(steps, 1), config.lr_final))
+        params = {"grid": jnp.asarray(grid_np)}
+        opt_state = optimizer.init(params)
+        if opt_leaves is not None:
+            opt_state = restore_like(opt_state, opt_leaves)
+        train_step = _make_step(res, config.density_shift, config.tv_weight, optimizer)
+        hull = None if alphas is None else _hull_at(space, res, cameras, alphas)
+        if occ is None:
+            occ = _occupancy(grid_np, res, config, hull)
+        for i in range(max(done, first), last):
+            rng = np.random.default_rng([config.seed, i])
+            if (i - first) % config.occupancy_every == 0 and i > first:
+                occ = _occupancy(np.asarray(params["grid"]), res, config, hull)
+            idx = rng.integers(0, len(rays), config.batch_rays)
+            batch = pack_samples(rays, idx, occ, space, step_len, rng, config.step_voxels)
+            params, opt_state, mse = train_step(params, opt_state, batch)
+            mse_f = float(mse)
+            if not math.isfinite(mse_f):
+                raise TrainingDiverged(
+                    f"field training diverged at step {i + 1} (loss {mse_f}); the last good "
+                    f"checkpoint is kept",
+                    i + 1,
+                )
+            info = {
+                "step": i + 1,
+                "res": res,
+                "loss": mse_f,
+                "psnr": -10 * math.log10(max(mse_f, 1e-10)),
+                "samples": int(batch["delta"].shape[0]),
+            }
+            if (i + 1) % 50 == 0 or i + 1 == last:
+                history.append(info)
+            if progress is not None:
+                progress(i + 1, total, info)
+            if checkpointer is not None and (
+                (i + 1) % config.checkpoint_every == 0 or i + 1 == last
+            ):
+                checkpointer.save(
+                    i + 1,
+                    {
+                        "grid": np.asarray(params["grid"]),
+                        "occ": occ,
+                        "opt": leaves(opt_state),
+                        "history": history,
+                    },
+                )
+        grid_np = np.asarray(params["grid"])
+        opt_leaves = leaves(opt_state)
+        done = first = last
+
+    if grid_np is None:
+        raise InputError("field training ran no phase (both step counts are 0?)")
+    res = config.resolution
+    if grid_np.shape[0] != res**3:
+        grid_np = _upsample(grid_np, round(grid_np.shape[0] ** (1 / 3)), res)
+    voxel = extent / (res - 1)
+    density = _sigma_grid(grid_np, res, config.density_shift) / np.float32(voxel)
+    color = (1.0 / (1.0 + np.exp(-grid_np[:, 1:]))).reshape(res, res, res, 3).astype(np.float32)
+    return FieldResult(density, color, space, history, time.perf_counter() - t_start)
+
+
+def _hull_at(
+    space: SceneSpace, res: int, cameras: list[Camera], alphas: list[F32]
+) -> NDArray[np.bool_]:
+    """The masks' visual hull at ``res``, carved at ≤ 64³ and upsampled (nearest, dilated)."""
+    from scipy.ndimage import binary_dilation
+
+    base = min(res, 64)
+    hull = visual_hull(space, base, cameras, alphas, dilate=2)
+    if base == res:
+        return hull
+    near = np.rint(np.linspace(0, base - 1, res)).astype(np.int64)
+    up = hull[np.ix_(near, near, near)]
+    return binary_dilation(up, iterations=max(1, res // base))
+
+
+def _occupancy(
+    grid: NDArray[np.float32],
+    res: int,
+    config: FieldConfig,
+    hull: NDArray[np.bool_] | None,
+) -> NDArray[np.bool_]:
+    """Cells that may hold matter: the density's (dilated), within the masks' hull."""
+    from scipy.ndimage import maximum_filter
+
+    sigma = _sigma_grid(grid, res, config.density_shift)
+    occ = (1.0 - np.exp(-sigma * config.step_voxels)) > config.occupancy_alpha
+    if not occ.any():  # untrained grid: everything may hold matter (or the masks' hull)
+        occ = np.ones_like(occ)
+    occ = maximum_filter(occ, size=3)
+    if hull is not None:
+        occ &= hull
+    return occ
