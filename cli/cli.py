@@ -49,6 +49,19 @@ def _bits(text: str) -> int:
     return value
 
 
+def _settings_help() -> str:
+    # kept literal so that `nerfhub --help` never imports the offline pipeline
+    return (
+        "  field: coarse_resolution, resolution, coarse_steps, fine_steps, batch_rays, "
+        "step_voxels, lr, ...\n"
+        "  texels: widths, steps_widest, steps_per_width, steps_final, batch, lr_features, "
+        "lr_mlp, ...\n"
+        "  smf: max_bits, steps, lr, batch, ...\n"
+        "  top level: synthetic_width, forward_width, surface_alpha, supersample, seed\n"
+        "  (every field is documented in offline/presets.py, field.py, texture_train.py, smf.py)"
+    )
+
+
 def build_parser() -> argparse.ArgumentParser:
     fmt = argparse.RawDescriptionHelpFormatter
     parser = argparse.ArgumentParser(
@@ -143,6 +156,43 @@ def build_parser() -> argparse.ArgumentParser:
         help="with --data: also print PSNR/SSIM against the dataset's images (scores.json)",
     )
     render.set_defaults(func=_handler("nerfhub.offline.commands", "cmd_render"))
+
+    # -- train ------------------------------------------------------------------------------
+    train = sub.add_parser(
+        "train",
+        help="train a dataset into the slimmable model and the MobileNeRF baseline",
+        description=(
+            "Proactive training (paper §3.1): a grid field gives the geometry, marching cubes "
+            "the mesh, then the texel features and one slimmable MLP are trained through the "
+            "reference rasterizer with constrained progressive training (widths m·N), and "
+            "selected MLP fine-tuning adds one MLP per (width, bit depth <= D). The baseline "
+            "(MobileNeRF procedure, width 16) is trained on the same geometry unless "
+            "--no-baseline. Writes OUT/model, OUT/baseline and OUT/train_report.json; "
+            "rerunning the same command after a crash or Ctrl-C resumes from checkpoints."
+        ),
+        epilog="Settings for --set (SECTION.FIELD=VALUE):\n" + _settings_help(),
+        formatter_class=fmt,
+    )
+    train.add_argument("data_dir", type=Path, metavar="DATA_DIR")
+    train.add_argument("--out", type=Path, required=True, metavar="DIR")
+    train.add_argument(
+        "--preset",
+        default="default",
+        choices=("tiny", "default", "paper"),
+        help="tiny: built-in scene, minutes; default: CPU, 200x200 / 252x189; paper: GPU",
+    )
+    train.add_argument("--seed", type=int, default=None, help="seed of every stage")
+    train.add_argument("--no-baseline", action="store_true", help="skip the baseline model")
+    train.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="NAME=VALUE",
+        dest="overrides",
+        help="override one setting, e.g. --set field.fine_steps=3000 (repeatable)",
+    )
+    train.add_argument("--restart", action="store_true", help="discard checkpoints in OUT/work")
+    train.set_defaults(func=_handler("nerfhub.offline.commands", "cmd_train"))
 
     # -- export -------------------------------------------------------------------------
     export = sub.add_parser(

@@ -152,3 +152,44 @@ def cmd_export(args: argparse.Namespace) -> int:
     out = rep.export_mobilenerf(args.out, width=args.width, bits=args.bits)
     print(f"wrote MobileNeRF layout to {out}")
     return 0
+
+
+def cmd_train(args: argparse.Namespace) -> int:
+    from dataclasses import replace
+
+    from nerfhub.offline.presets import parse_override, preset
+    from nerfhub.offline.train import format_report, train_scene
+
+    config = preset(args.preset)
+    for assignment in args.overrides:
+        config = parse_override(config, assignment)
+    if args.seed is not None:
+        config = replace(config, seed=args.seed)
+    if args.no_baseline:
+        config = replace(config, baseline=False)
+    bars: dict[str, object] = {}
+
+    def on_progress(stage: str, done: int, total: int, info: dict[str, object]) -> None:
+        bar = bars.get(stage)
+        if bar is None:
+            for other in bars.values():
+                other.close()  # type: ignore[attr-defined]
+            bar = bars[stage] = progress_bar(total, stage, "step")
+        bar.total = total  # type: ignore[attr-defined]
+        bar.update(done - bar.n)  # type: ignore[attr-defined]
+        shown = {
+            k: (f"{v:.4g}" if isinstance(v, float) else v)
+            for k, v in info.items()
+            if k in ("loss", "psnr", "width", "res")
+        }
+        bar.set_postfix(shown, refresh=False)  # type: ignore[attr-defined]
+
+    try:
+        report = train_scene(
+            args.data_dir, args.out, config, restart=args.restart, progress=on_progress
+        )
+    finally:
+        for bar in bars.values():
+            bar.close()  # type: ignore[attr-defined]
+    print(format_report(report))
+    return 0

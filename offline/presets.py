@@ -1,0 +1,193 @@
+"""Training presets: one frozen base, each preset a named ``dataclasses.replace`` of it.
+
+``tiny``    the built-in scene at its own 100×100; a few minutes on 2 cores; tests, demo.
+``default`` synthetic scenes at 200×200, forward-facing at 252×189 (CPU, ~45 min for the
+            model and the baseline on 2 cores).
+``paper``   the paper's resolutions (800×800, 1008×756) and finer grids, for a GPU: JAX uses
+            a CUDA build of jaxlib when one is installed, nothing else changes.
+
+Every value can be overridden from the CLI with ``--set SECTION.FIELD=VALUE`` (for
+example ``--set field.fine_steps=3000 --set texels.batch=16384``); ``parse_override``
+checks the name and converts the value to the field's type.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import typing
+from dataclasses import dataclass, fields, replace
+from dataclasses import field as dc_field
+from typing import Any
+
+from nerfhub.errors import InputError
+from nerfhub.offline.field import FieldConfig
+from nerfhub.offline.smf import SMFConfig
+from nerfhub.offline.texture_train import TexelTrainConfig
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """The whole offline training recipe of one scene (issue #3)."""
+
+    #: preset name, recorded in the representation's provenance
+    preset: str = "default"
+    #: image width training and rendering use for synthetic scenes (None: as stored)
+    synthetic_width: int | None = 200
+    #: image width for forward-facing scenes (None: as stored in the chosen images_N)
+    forward_width: int | None = 252
+    #: stage 1: the grid field that gives geometry
+    field: FieldConfig = dc_field(default_factory=FieldConfig)
+    #: iso level of marching cubes, as the opacity of one voxel of material
+    surface_alpha: float = 0.5
+    #: G-buffer supersampling (the viewer's, MobileNeRF's: 2)
+    supersample: int = 2
+    #: stage 3: texels + slimmable MLP (constrained progressive training, paper §3.1.1)
+    texels: TexelTrainConfig = dc_field(default_factory=TexelTrainConfig)
+    #: stage 4: selected MLP fine-tuning (paper §3.1.2)
+    smf: SMFConfig = dc_field(default_factory=SMFConfig)
+    #: also train the MobileNeRF-procedure baseline (width 16, no progressive, no SMF)
+    baseline: bool = True
+    seed: int = 0
+
+    def validate(self) -> TrainConfig:
+        self.field.validate()
+        if not 0.0 < self.surface_alpha < 1.0:
+            raise InputError(f"surface_alpha must be in (0, 1), got {self.surface_alpha}")
+        if not 1 <= self.supersample <= 4:
+            raise InputError(f"supersample must be 1..4, got {self.supersample}")
+        for name in ("synthetic_width", "forward_width"):
+            v = getattr(self, name)
+            if v is not None and v < 8:
+                raise InputError(f"{name} must be >= 8 or None, got {v}")
+        return self
+
+    def with_seed(self) -> TrainConfig:
+        """Propagate the top-level seed into every stage."""
+        return replace(
+            self,
+            field=replace(self.field, seed=self.seed),
+            texels=replace(self.texels, seed=self.seed),
+            smf=replace(self.smf, seed=self.seed),
+        )
+
+
+_BASE = TrainConfig()
+
+PRESETS: dict[str, TrainConfig] = {
+    "tiny": replace(
+        _BASE,
+        preset="tiny",
+        synthetic_width=None,
+        forward_width=None,
+        field=replace(
+            _BASE.field,
+            coarse_resolution=32,
+            resolution=64,
+            coarse_steps=150,
+            fine_steps=250,
+            batch_rays=2048,
+            checkpoint_every=100,
+        ),
+        texels=replace(
+            _BASE.texels,
+            steps_widest=400,
+            steps_per_width=150,
+            steps_final=150,
+            batch=4096,
+            checkpoint_every=200,
+        ),
+        smf=replace(_BASE.smf, steps=120, lr=3e-3, batch=4096, checkpoint_every=240),
+    ),
+    "default": replace(
+        _BASE,
+        preset="default",
+        field=replace(
+            _BASE.field, coarse_resolution=64, resolution=160, coarse_steps=400, fine_steps=2000
+        ),
+        texels=replace(_BASE.texels, steps_widest=4000, steps_per_width=1000, steps_final=1500),
+        smf=replace(_BASE.smf, steps=600, lr=3e-3),
+    ),
+    "paper": replace(
+        _BASE,
+        preset="paper",
+        synthetic_width=800,
+        forward_width=1008,
+        field=replace(
+            _BASE.field,
+            coarse_resolution=128,
+            resolution=384,
+            coarse_steps=2000,
+            fine_steps=20000,
+            batch_rays=8192,
+        ),
+        texels=replace(
+            _BASE.texels, steps_widest=40000, steps_per_width=10000, steps_final=20000, batch=65536
+        ),
+        smf=replace(_BASE.smf, steps=5000, lr=3e-3, batch=65536),
+    ),
+}
+
+
+def preset(name: str) -> TrainConfig:
+    if name not in PRESETS:
+        raise InputError(f"unknown preset {name!r} (choose from: {', '.join(PRESETS)})")
+    return PRESETS[name]
+
+
+def _convert(text: str, kind: Any, name: str) -> Any:
+    origin = typing.get_origin(kind)
+    args = typing.get_args(kind)
+    if text.lower() == "none" and type(None) in args:
+        return None
+    if origin in (typing.Union, getattr(__import__("types"), "UnionType", None)):
+        kind = next(a for a in args if a is not type(None))
+        origin = typing.get_origin(kind)
+    try:
+        if kind is bool:
+            if text.lower() in ("1", "true", "yes", "on"):
+                return True
+            if text.lower() in ("0", "false", "no", "off"):
+                return False
+            raise ValueError(text)
+        if origin is tuple:
+            return tuple(int(v) for v in text.replace(" ", "").split(",") if v)
+        if kind in (int, float, str):
+            return kind(text)
+    except ValueError:
+        raise InputError(f"--set {name}: cannot read {text!r} as {kind}") from None
+    raise InputError(f"--set {name}: unsupported type {kind}")
+
+
+def parse_override(config: TrainConfig, assignment: str) -> TrainConfig:
+    """Apply one ``SECTION.FIELD=VALUE`` (or top-level ``FIELD=VALUE``) override."""
+    if "=" not in assignment:
+        raise InputError(f"--set expects NAME=VALUE, got {assignment!r}")
+    name, _, text = assignment.partition("=")
+    path = name.strip().split(".")
+    hints = typing.get_type_hints(TrainConfig)
+    if len(path) == 1:
+        if path[0] not in hints or dataclasses.is_dataclass(getattr(config, path[0], None)):
+            raise InputError(f"--set {name}: no such setting (see `nerfhub train --help`)")
+        return replace(config, **{path[0]: _convert(text, hints[path[0]], name)})
+    if len(path) != 2 or path[0] not in hints:
+        raise InputError(f"--set {name}: no such setting (sections: field, texels, smf)")
+    section = getattr(config, path[0])
+    if not dataclasses.is_dataclass(section):
+        raise InputError(f"--set {name}: {path[0]} is not a section")
+    sub_hints = typing.get_type_hints(type(section))
+    if path[1] not in {f.name for f in fields(section)}:
+        known = ", ".join(f.name for f in fields(section))
+        raise InputError(f"--set {name}: {path[0]} has no {path[1]!r} (it has: {known})")
+    value = _convert(text, sub_hints[path[1]], name)
+    return replace(config, **{path[0]: replace(section, **{path[1]: value})})  # type: ignore[arg-type]
+
+
+def describe_settings() -> str:
+    """The overridable settings with their defaults, for ``--help``."""
+    lines = []
+    for section in ("field", "texels", "smf"):
+        obj = getattr(_BASE, section)
+        lines.append(f"  {section}: " + ", ".join(f.name for f in fields(obj)))
+    top = [f.name for f in fields(TrainConfig) if f.name not in ("field", "texels", "smf")]
+    lines.append("  (top level): " + ", ".join(top))
+    return "\n".join(lines)

@@ -1,0 +1,398 @@
+"""The training pipeline: dataset → grid field → surface → texels + slimmable MLP → SMF.
+
+One call trains the NeRFHub model (constrained progressive training, paper §3.1.1, and
+selected MLP fine-tuning, §3.1.2) and the MobileNeRF-procedure baseline (width 16 only),
+on the same geometry, and writes both as representation folders::
+
+    OUT/model/         the slimmable model (widths m·N, SMF MLPs for bits 1..D)
+    OUT/baseline/      the baseline
+    OUT/train_report.json
+    OUT/work/          checkpoints and stage caches (resume after a crash or Ctrl-C)
+
+Every stage is resumable: the field, texel, baseline and SMF loops checkpoint (their
+random choices derive from (seed, step), so a resumed run equals a straight one), and the
+surface is cached. ``work/config.json`` pins the settings; rerunning with other settings
+is refused rather than silently mixing two runs.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import resource
+import time
+from collections.abc import Callable
+from dataclasses import asdict, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from nerfhub.atomic import atomic_write_bytes, atomic_write_text
+from nerfhub.errors import InputError
+from nerfhub.offline.atlas import FeatureAtlas
+from nerfhub.offline.checkpoint import Checkpointer
+from nerfhub.offline.dataset import SceneDataset, load_dataset
+from nerfhub.offline.field import FieldResult, train_field
+from nerfhub.offline.mesh import Mesh
+from nerfhub.offline.metrics import psnr, ssim
+from nerfhub.offline.mlp import SlimmableMLP
+from nerfhub.offline.pixels import build_pixel_set
+from nerfhub.offline.presets import TrainConfig
+from nerfhub.offline.render import SceneRenderer
+from nerfhub.offline.representation import Representation
+from nerfhub.offline.smf import finetune_smf
+from nerfhub.offline.space import SceneSpace, space_for
+from nerfhub.offline.surface import TexelMesh, build_surface, face_centroids
+from nerfhub.offline.texture_train import train_texels
+
+#: A progress sink: ``(stage, done, total, info)``; the CLI draws bars from it.
+Progress = Callable[[str, int, int, dict[str, Any]], None]
+EVAL_EVERY = 8  # issue #3 scores every 8th test view
+
+
+def downscale_for(ds: SceneDataset, config: TrainConfig) -> int:
+    """The integer area-averaging factor that brings the images to the preset's width."""
+    target = config.synthetic_width if ds.scene_type == "synthetic" else config.forward_width
+    if target is None or target >= ds.width:
+        return 1
+    if ds.width % target:
+        raise InputError(
+            f"{ds.root}: images are {ds.width} px wide, not a multiple of the preset's "
+            f"{target} px (use --set {ds.scene_type}_width=... with a divisor)"
+        )
+    return ds.width // target
+
+
+def _fingerprint(data_dir: Path, config: TrainConfig) -> dict[str, Any]:
+    return {"data": str(Path(data_dir).resolve()), "config": asdict(config)}
+
+
+def _check_work(work: Path, fingerprint: dict[str, Any]) -> None:
+    path = work / "config.json"
+    canonical = json.loads(json.dumps(fingerprint))
+    if path.exists():
+        if json.loads(path.read_text()) != canonical:
+            raise InputError(
+                f"{work}: holds a run with other settings or data; pass --restart to discard "
+                "it or choose another --out"
+            )
+    else:
+        atomic_write_text(path, json.dumps(canonical, indent=1))
+
+
+def _stage_field(
+    work: Path, space: SceneSpace, ds: SceneDataset, config: TrainConfig, progress: Progress
+) -> FieldResult:
+    cache = work / "field.npz"
+    train = ds.split("train")
+    assert train.images is not None and train.alpha is not None  # loaded with images
+    if cache.exists():
+        with np.load(cache) as z:
+            return FieldResult(z["density"], z["color"], space, [], float(z["seconds"]))
+    alphas = list(train.alpha) if ds.scene_type == "synthetic" else None
+    if alphas is not None and all(float(a.min()) >= 1.0 for a in alphas):
+        alphas = None  # no masks in this dataset (opaque images): no visual hull
+    result = train_field(
+        space,
+        [f.camera for f in train.frames],
+        list(train.images),
+        config.field,
+        alphas=alphas,
+        progress=lambda i, n, info: progress("field", i, n, info),
+        checkpointer=Checkpointer(work, "field"),
+    )
+    _save_npz(cache, density=result.density, color=result.color, seconds=result.seconds)
+    return result
+
+
+def _stage_surface(
+    work: Path, field: FieldResult, ds: SceneDataset, config: TrainConfig
+) -> TexelMesh:
+    cache = work / "surface.npz"
+    if cache.exists():
+        with np.load(cache) as z:
+            mesh = Mesh(z["vertices"], z["uvs"], z["faces"])
+            return TexelMesh(mesh, int(z["atlas_width"]), int(z["atlas_height"]))
+    train = ds.split("train")
+    cams = [f.camera for f in train.frames]
+    alpha = config.surface_alpha
+    if ds.scene_type == "synthetic" and train.alpha is not None and train.alpha.min() < 1.0:
+        alpha = choose_surface_alpha(field, cams, list(train.alpha))
+    level = field.surface_level(alpha)
+    surface = build_surface(field.density, field.space, level, cams, config.supersample)
+    m = surface.mesh
+    _save_npz(
+        cache,
+        vertices=m.vertices,
+        uvs=m.uvs,
+        faces=m.faces,
+        atlas_width=surface.atlas_width,
+        atlas_height=surface.atlas_height,
+    )
+    return surface
+
+
+SURFACE_ALPHAS = (0.5, 0.35, 0.2, 0.12, 0.07, 0.04)
+
+
+def choose_surface_alpha(
+    field: FieldResult, cameras: list[Any], alphas: list[NDArray[np.float32]], n_views: int = 8
+) -> float:
+    """The iso level whose mesh silhouettes best match the training masks (IoU).
+
+    A soft, under-trained density has no single right level; where the dataset has masks
+    (synthetic scenes) we let them decide among a few per-voxel opacities.
+    """
+    from nerfhub.offline.raster import rasterize
+    from nerfhub.offline.surface import extract_surface
+
+    picks = np.linspace(0, len(cameras) - 1, min(n_views, len(cameras))).round().astype(int)
+    best, best_iou = SURFACE_ALPHAS[0], -1.0
+    for a in SURFACE_ALPHAS:
+        try:
+            verts, faces = extract_surface(field.density, field.space, field.surface_level(a))
+        except InputError:
+            continue
+        mesh = Mesh(verts, np.full((len(verts), 2), 0.5, np.float32), faces)
+        inter = union = 0
+        for k in picks:
+            hit = rasterize(mesh, cameras[k], np.ones((1, 1), bool)).texel >= 0
+            mask = alphas[k] > 0.5
+            inter += int((hit & mask).sum())
+            union += int((hit | mask).sum())
+        iou = inter / max(union, 1)
+        if iou > best_iou:
+            best, best_iou = a, iou
+    return best
+
+
+def initial_logits(surface: TexelMesh, field: FieldResult) -> NDArray[np.float32]:
+    """Texel logits seeded from the field's colour at each triangle (features 0-2), 0.5
+    elsewhere; unused texels stay at 0.5."""
+    from scipy.ndimage import map_coordinates
+
+    centroids = face_centroids(surface.mesh)
+    unit = field.space.to_unit(field.space.to_space(centroids)).clip(0.0, 1.0)
+    coords = (unit * (field.resolution - 1)).T
+    feats = np.full((surface.n_texels, 8), 0.5, np.float64)
+    for c in range(3):
+        feats[surface.texel_of_face(), c] = map_coordinates(
+            field.color[..., c], coords, order=1, mode="nearest"
+        )
+    feats = feats.clip(0.02, 0.98)
+    return np.log(feats / (1.0 - feats)).astype(np.float32)
+
+
+def evaluate(
+    rep: Representation, ds_test: SceneDataset, widths: tuple[int, ...], every: int = EVAL_EVERY
+) -> dict[str, Any]:
+    """PSNR/SSIM of every ``every``-th test view against ground truth, per width (8 bits)."""
+    split = ds_test.split("test")
+    assert split.images is not None
+    picked = list(range(0, len(split.frames), every))
+    out: dict[str, Any] = {"views": len(picked)}
+    for w in widths:
+        renderer = SceneRenderer.for_variant(rep, width=w, bits=8)
+        p, s = [], []
+        for k in picked:
+            img = renderer.render(split.frames[k].camera).rgb
+            p.append(psnr(img, split.images[k]))
+            s.append(ssim(img, split.images[k]))
+        out[str(w)] = {"psnr_db": float(np.mean(p)), "ssim": float(np.mean(s))}
+    return out
+
+
+def train_scene(
+    data_dir: Path | str,
+    out_dir: Path | str,
+    config: TrainConfig,
+    *,
+    restart: bool = False,
+    progress: Progress | None = None,
+    log: Callable[[str], None] = print,
+) -> dict[str, Any]:
+    """Train the model (and the baseline) of one dataset; returns the report."""
+    import shutil
+
+    config = config.with_seed().validate()
+    out = Path(out_dir)
+    work = out / "work"
+    report_path = out / "train_report.json"
+    if restart and out.exists():
+        shutil.rmtree(work, ignore_errors=True)
+        report_path.unlink(missing_ok=True)
+    elif report_path.exists():
+        log(f"{out}: already trained (pass --restart to train again)")
+        report: dict[str, Any] = json.loads(report_path.read_text())
+        return report
+    progress = progress or (lambda *a: None)
+    t0 = time.perf_counter()
+    timings: dict[str, float] = {}
+
+    header = load_dataset(data_dir, load_images=False)
+    factor = downscale_for(header, config)
+    work.mkdir(parents=True, exist_ok=True)
+    _check_work(work, _fingerprint(Path(data_dir), config))
+    ds = load_dataset(data_dir, splits=("train",), downscale=factor)
+    all_frames = load_dataset(data_dir, downscale=factor, load_images=False).frames()
+    train = ds.split("train")
+    if len(train) < 3:
+        raise InputError(f"{data_dir}: {len(train)} training views; training needs at least 3")
+    assert train.images is not None
+    if all(float(img.min()) >= 0.999 for img in train.images):
+        raise InputError(f"{data_dir}: every training image is blank (all white)")
+    cam0 = train.frames[0].camera
+    space = space_for(ds.scene_type, cam0.fx, cam0.fy, cam0.width, cam0.height)
+    log(
+        f"training {ds.root} ({ds.scene_type}, {len(train)} views at {cam0.width}x{cam0.height}, "
+        f"preset {config.preset})"
+    )
+
+    t = time.perf_counter()
+    field = _stage_field(work, space, ds, config, progress)
+    timings["field_s"] = time.perf_counter() - t
+    t = time.perf_counter()
+    surface = _stage_surface(work, field, ds, config)
+    timings["surface_s"] = time.perf_counter() - t
+    log(
+        f"surface: {surface.mesh.n_faces} triangles, atlas {surface.atlas_width}x"
+        f"{surface.atlas_height}"
+    )
+
+    t = time.perf_counter()
+    used = surface.used
+    pixels = build_pixel_set(
+        surface.mesh,
+        used,
+        [f.camera for f in train.frames],
+        list(train.images),
+        supersample=config.supersample,
+    )
+    init = initial_logits(surface, field)
+    timings["pixels_s"] = time.perf_counter() - t
+
+    def bar(stage: str) -> Callable[[int, int, dict[str, Any]], None]:
+        return lambda i, n, info: progress(stage, i, n, info)
+
+    t = time.perf_counter()
+    texels = train_texels(
+        pixels,
+        surface.n_texels,
+        init,
+        config.texels,
+        progress=bar("texels"),
+        checkpointer=Checkpointer(work, "texels"),
+    )
+    timings["texels_s"] = time.perf_counter() - t
+    atlas = FeatureAtlas.from_float(
+        texels.features.reshape(surface.atlas_height, surface.atlas_width, 8), used
+    )
+    t = time.perf_counter()
+    tuned = finetune_smf(
+        pixels,
+        atlas.as_float().reshape(-1, 8),
+        texels.master,
+        texels.widths,
+        used.reshape(-1),
+        config.smf,
+        progress=bar("smf"),
+        checkpointer=Checkpointer(work, "smf"),
+    )
+    timings["smf_s"] = time.perf_counter() - t
+    meta = {
+        "preset": config.preset,
+        "seed": config.seed,
+        "dataset": str(ds.root),
+        "downscale": factor,
+        "space": space.to_json(),
+    }
+    model = Representation(
+        scene_type=ds.scene_type,
+        mesh=surface.mesh,
+        atlas=atlas,
+        mlp=SlimmableMLP(texels.master, texels.widths, tuned),
+        frames=all_frames,
+        metadata={**meta, "procedure": "nerfhub (constrained progressive + SMF)"},
+    )
+    model.save(out / "model", overwrite=True)
+
+    baseline = None
+    if config.baseline:
+        t = time.perf_counter()
+        base_cfg = replace(config.texels, progressive=False)
+        base = train_texels(
+            pixels,
+            surface.n_texels,
+            init,
+            base_cfg,
+            progress=bar("baseline"),
+            checkpointer=Checkpointer(work, "baseline"),
+        )
+        timings["baseline_s"] = time.perf_counter() - t
+        base_atlas = FeatureAtlas.from_float(
+            base.features.reshape(surface.atlas_height, surface.atlas_width, 8), used
+        )
+        baseline = Representation(
+            scene_type=ds.scene_type,
+            mesh=surface.mesh,
+            atlas=base_atlas,
+            mlp=SlimmableMLP(base.master, base.widths),
+            frames=all_frames,
+            metadata={**meta, "procedure": "MobileNeRF baseline (single width 16)"},
+        )
+        baseline.save(out / "baseline", overwrite=True)
+    timings["train_total_s"] = time.perf_counter() - t0
+
+    t = time.perf_counter()
+    report = {
+        "dataset": str(ds.root),
+        "scene_type": ds.scene_type,
+        "preset": config.preset,
+        "resolution": [cam0.width, cam0.height],
+        "downscale": factor,
+        "triangles": surface.mesh.n_faces,
+        "atlas": [surface.atlas_width, surface.atlas_height],
+        "pixels": pixels.n_pixels,
+        "background_error": pixels.background_error,
+        "widths": list(texels.widths),
+        "timings": timings,
+        "peak_memory_gb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20,
+        "field_history": field.history[-1:] if field.history else [],
+        "texels_history": texels.history[-1:] if texels.history else [],
+    }
+    if "test" in {f.split for f in all_frames}:
+        test = load_dataset(data_dir, splits=("test",), downscale=factor)
+        report["eval"] = {"model": evaluate(model, test, texels.widths)}
+        if baseline is not None:
+            report["eval"]["baseline"] = evaluate(baseline, test, baseline.widths)
+    timings["eval_s"] = time.perf_counter() - t
+    atomic_write_text(report_path, json.dumps(report, indent=1))
+    return report
+
+
+def _save_npz(path: Path, **arrays: Any) -> None:
+    import io
+
+    buf = io.BytesIO()
+    np.savez(buf, **{k: np.asarray(v) for k, v in arrays.items()})
+    atomic_write_bytes(path, buf.getvalue())
+
+
+def format_report(report: dict[str, Any]) -> str:
+    lines = [
+        f"scene {report['dataset']} ({report['scene_type']}, preset {report['preset']})",
+        f"  triangles {report['triangles']}, atlas {report['atlas'][0]}x{report['atlas'][1]}",
+    ]
+    for name, value in report["timings"].items():
+        lines.append(f"  {name:<14} {value:8.1f}")
+    lines.append(f"  peak memory    {report['peak_memory_gb']:8.2f} GB")
+    for model, scores in report.get("eval", {}).items():
+        for w, s in scores.items():
+            if w != "views" and not math.isnan(s["psnr_db"]):
+                lines.append(
+                    f"  {model:<9} width {w:>2}: PSNR {s['psnr_db']:6.2f} dB  "
+                    f"SSIM {s['ssim']:.4f}  ({scores['views']} test views)"
+                )
+    return "\n".join(lines)
