@@ -15,6 +15,7 @@ trilinear upsampling to the final resolution).
 
 from __future__ import annotations
 
+import functools
 import math
 import time
 from collections.abc import Callable
@@ -173,7 +174,11 @@ def _trilinear(grid: Any, pts: Any, res: int) -> Any:
     return out
 
 
-def _make_step(res: int, shift: float, tv_weight: float, optimizer: Any) -> Callable[..., Any]:
+@functools.lru_cache(maxsize=8)
+def _make_step(res: int, shift: float, tv_weight: float) -> Callable[..., Any]:
+    """The jitted Adam step for one grid size (cached: a resumed or repeated run in the same
+    process does not recompile). The learning rate is an argument, so the optimizer state
+    holds no schedule and checkpoints stay plain arrays."""
     import jax
     import jax.numpy as jnp
     import optax
@@ -209,10 +214,13 @@ def _make_step(res: int, shift: float, tv_weight: float, optimizer: Any) -> Call
         mse = err.sum() / jnp.maximum(batch["ray_mask"].sum(), 1.0)
         return mse + tv_weight * tv(params["grid"]), mse
 
+    adam = optax.scale_by_adam()
+
     @jax.jit
-    def step(params: Any, opt_state: Any, batch: dict[str, Any]) -> Any:
+    def step(params: Any, opt_state: Any, batch: dict[str, Any], lr: Any) -> Any:
         (_, mse), grads = jax.value_and_grad(loss_fn, has_aux=True)(params, batch)
-        updates, opt_state = optimizer.update(grads, opt_state, params)
+        updates, opt_state = adam.update(grads, opt_state, params)
+        updates = jax.tree.map(lambda u: -lr * u, updates)
         return optax.apply_updates(params, updates), opt_state, mse
 
     return step
@@ -389,12 +397,11 @@ def train_field(
                 grid_np, round(grid_np.shape[0] ** (1 / 3)), res, config.density_shift
             )
             opt_leaves, occ = None, None
-        optimizer = optax.adam(optax.exponential_decay(config.lr, max(steps, 1), config.lr_final))
         params = {"grid": jnp.asarray(grid_np)}
-        opt_state = optimizer.init(params)
+        opt_state = optax.scale_by_adam().init(params)
         if opt_leaves is not None:
             opt_state = restore_like(opt_state, opt_leaves)
-        train_step = _make_step(res, config.density_shift, config.tv_weight, optimizer)
+        train_step = _make_step(res, config.density_shift, config.tv_weight)
         hull = None if alphas is None else _hull_at(space, res, cameras, alphas)
         if occ is None:
             occ = _occupancy(grid_np, res, config, hull)
@@ -404,7 +411,8 @@ def train_field(
                 occ = _occupancy(np.asarray(params["grid"]), res, config, hull)
             idx = rng.integers(0, len(rays), config.batch_rays)
             batch = pack_samples(rays, idx, occ, space, step_len, rng, config.step_voxels)
-            params, opt_state, mse = train_step(params, opt_state, batch)
+            lr = config.lr * config.lr_final ** ((i - first) / max(steps, 1))
+            params, opt_state, mse = train_step(params, opt_state, batch, np.float32(lr))
             mse_f = float(mse)
             if not math.isfinite(mse_f):
                 raise TrainingDiverged(

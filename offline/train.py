@@ -87,7 +87,8 @@ def _stage_field(
 ) -> FieldResult:
     cache = work / "field.npz"
     train = ds.split("train")
-    assert train.images is not None and train.alpha is not None  # loaded with images
+    assert train.images is not None  # loaded with images
+    assert train.alpha is not None
     if cache.exists():
         with np.load(cache) as z:
             return FieldResult(z["density"], z["color"], space, [], float(z["seconds"]))

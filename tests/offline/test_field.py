@@ -1,0 +1,114 @@
+"""Stage 1: the grid field and its packed sampler."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from nerfhub.errors import InputError
+from nerfhub.offline.camera import look_at
+from nerfhub.offline.checkpoint import Checkpointer, TrainingDiverged
+from nerfhub.offline.dataset import SceneDataset, load_dataset
+from nerfhub.offline.field import RaySet, pack_samples, train_field, visual_hull
+from nerfhub.offline.space import SceneSpace
+from tests.offline.training_fixtures import small_config, small_scene
+
+
+@pytest.fixture(scope="module")
+def scene(tmp_path_factory: pytest.TempPathFactory) -> SceneDataset:
+    return load_dataset(small_scene(tmp_path_factory.mktemp("scene")), splits=("train",))
+
+
+def inputs(ds: SceneDataset) -> tuple[list, list, list]:  # type: ignore[type-arg]
+    split = ds.split("train")
+    assert split.images is not None
+    assert split.alpha is not None
+    return [f.camera for f in split.frames], list(split.images), list(split.alpha)
+
+
+def test_packed_samples_are_sorted_by_ray_and_only_in_occupied_cells(scene: SceneDataset) -> None:
+    cams, images, alphas = inputs(scene)
+    space = SceneSpace.box()
+    rays = RaySet.build(space, cams, images)
+    occ = visual_hull(space, 24, cams, alphas, dilate=1)
+    rng = np.random.default_rng(0)
+    idx = rng.integers(0, len(rays), 512)
+    b = pack_samples(rays, idx, occ, space, 0.05, rng)
+    m = int((b["delta"] > 0).sum())
+    assert m > 0
+    ray = b["ray"][:m]
+    assert np.all(np.diff(ray) >= 0)
+    starts = np.flatnonzero(b["start"][:m])
+    np.testing.assert_array_equal(starts, np.r_[0, np.flatnonzero(np.diff(ray)) + 1])
+    cells = np.rint(b["pts"][:m] * 23).astype(int)
+    assert occ[cells[:, 0], cells[:, 1], cells[:, 2]].all()
+    kept = int(b["ray_mask"].sum())
+    assert kept == len(np.unique(ray))  # rays without an occupied sample are dropped
+
+
+def test_training_lowers_the_loss(scene: SceneDataset) -> None:
+    cams, images, alphas = inputs(scene)
+    losses: list[float] = []
+    cfg = small_config().field
+    train_field(
+        SceneSpace.box(),
+        cams,
+        images,
+        cfg,
+        alphas=alphas,
+        progress=lambda i, n, info: losses.append(info["loss"]),
+    )
+    assert len(losses) == cfg.coarse_steps + cfg.fine_steps
+    assert np.mean(losses[-10:]) < 0.5 * np.mean(losses[:10])
+
+
+def test_resume_equals_a_straight_run(scene: SceneDataset, tmp_path: Path) -> None:
+    cams, images, alphas = inputs(scene)
+    cfg = replace(small_config().field, coarse_steps=30, fine_steps=50, checkpoint_every=20)
+    straight = train_field(SceneSpace.box(), cams, images, cfg, alphas=alphas)
+
+    def crash(i: int, n: int, info: dict) -> None:  # type: ignore[type-arg]
+        if i == 55:
+            raise KeyboardInterrupt
+
+    ck = Checkpointer(tmp_path, "field")
+    with pytest.raises(KeyboardInterrupt):
+        train_field(
+            SceneSpace.box(), cams, images, cfg, alphas=alphas, progress=crash, checkpointer=ck
+        )
+    assert ck.load()[0] == 40  # type: ignore[index]
+    resumed = train_field(SceneSpace.box(), cams, images, cfg, alphas=alphas, checkpointer=ck)
+    np.testing.assert_array_equal(resumed.density, straight.density)
+    np.testing.assert_array_equal(resumed.color, straight.color)
+
+
+def test_nan_loss_stops_with_the_step_and_keeps_the_checkpoint(
+    scene: SceneDataset, tmp_path: Path
+) -> None:
+    cams, images, alphas = inputs(scene)
+    cfg = replace(small_config().field, coarse_steps=30, fine_steps=0, checkpoint_every=10)
+    ck = Checkpointer(tmp_path, "field")
+    train_field(
+        SceneSpace.box(),
+        cams,
+        images,
+        replace(cfg, coarse_steps=10),
+        alphas=alphas,
+        checkpointer=ck,
+    )
+    poisoned = [np.full_like(img, np.nan) for img in images]
+    with pytest.raises(TrainingDiverged, match="step 11") as err:
+        train_field(SceneSpace.box(), cams, poisoned, cfg, alphas=alphas, checkpointer=ck)
+    assert err.value.step == 11
+    assert ck.load()[0] == 10  # type: ignore[index]
+
+
+def test_cameras_that_see_nothing_of_the_bounds_are_rejected(scene: SceneDataset) -> None:
+    _, images, _ = inputs(scene)
+    away = scene.split("train").frames[0].camera
+    far = replace(away, c2w=look_at(np.array([0.0, 0.0, 50.0]), np.array([0.0, 0.0, 100.0])))
+    with pytest.raises(InputError, match="no training ray"):
+        train_field(SceneSpace.box(), [far], images[:1], small_config().field)

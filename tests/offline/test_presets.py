@@ -1,0 +1,57 @@
+"""Presets and --set overrides."""
+
+from __future__ import annotations
+
+import pytest
+
+from nerfhub.errors import InputError
+from nerfhub.offline.presets import PRESETS, parse_override, preset
+
+
+@pytest.mark.parametrize("name", sorted(PRESETS))
+def test_every_preset_is_valid_and_named(name: str) -> None:
+    cfg = preset(name).validate()
+    assert cfg.preset == name
+    assert cfg.texels.widths == (16, 32, 48, 64)
+    assert cfg.smf.max_bits == 4
+
+
+def test_default_preset_uses_the_issue_resolutions() -> None:
+    cfg = preset("default")
+    assert (cfg.synthetic_width, cfg.forward_width) == (200, 252)
+    assert preset("paper").synthetic_width == 800
+
+
+@pytest.mark.parametrize(
+    ("assignment", "check"),
+    [
+        ("field.fine_steps=123", lambda c: c.field.fine_steps == 123),
+        ("texels.widths=8,16", lambda c: c.texels.widths == (8, 16)),
+        ("texels.lr_mlp=0.01", lambda c: c.texels.lr_mlp == 0.01),
+        ("synthetic_width=none", lambda c: c.synthetic_width is None),
+        ("baseline=false", lambda c: c.baseline is False),
+        ("smf.max_bits=3", lambda c: c.smf.max_bits == 3),
+    ],
+)
+def test_overrides_convert_to_the_field_type(assignment: str, check) -> None:  # type: ignore[no-untyped-def]
+    assert check(parse_override(preset("tiny"), assignment))
+
+
+@pytest.mark.parametrize(
+    ("assignment", "message"),
+    [
+        ("field.nope=1", "no 'nope'"),
+        ("nope=1", "no such setting"),
+        ("field.fine_steps=many", "cannot read"),
+        ("fine_steps", "NAME=VALUE"),
+        ("smf.max_bits=9", "max_bits"),
+    ],
+)
+def test_bad_overrides_are_rejected_with_the_reason(assignment: str, message: str) -> None:
+    with pytest.raises(InputError, match=message):
+        parse_override(preset("tiny"), assignment)
+
+
+def test_unknown_preset() -> None:
+    with pytest.raises(InputError, match="tiny"):
+        preset("huge")
