@@ -40,7 +40,9 @@ def train_views(data: Path) -> tuple[list, np.ndarray]:  # type: ignore[type-arg
 
 
 def mean_psnr(renderer: SceneRenderer, cams: list, images: np.ndarray) -> float:  # type: ignore[type-arg]
-    return float(np.mean([psnr(renderer.render(c).rgb, img) for c, img in zip(cams, images)]))
+    return float(
+        np.mean([psnr(renderer.render(c).rgb, img) for c, img in zip(cams, images, strict=True)])
+    )
 
 
 def test_writes_model_baseline_and_report(trained: Path) -> None:
