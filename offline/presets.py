@@ -179,7 +179,7 @@ def parse_override(config: TrainConfig, assignment: str) -> TrainConfig:
         known = ", ".join(f.name for f in fields(section))
         raise InputError(f"--set {name}: {path[0]} has no {path[1]!r} (it has: {known})")
     value = _convert(text, sub_hints[path[1]], name)
-    return replace(config, **{path[0]: replace(section, **{path[1]: value})})  # type: ignore[arg-type]
+    return replace(config, **{path[0]: replace(section, **{path[1]: value})})  # type: ignore[arg-type,type-var]
 
 
 def describe_settings() -> str:
