@@ -1,6 +1,6 @@
 # The two commands of the README's quick start are `make demo` and `make test`; each sets
 # up what it needs by itself (scripts/setup.sh is idempotent and quick when nothing changed).
-.PHONY: setup demo test lint typecheck unit bench bench-renderer clean
+.PHONY: setup demo test lint typecheck unit bench bench-renderer bench-training clean
 
 VENV := .venv/bin
 
@@ -29,7 +29,10 @@ unit:
 bench-renderer: setup
 	$(VENV)/python benchmarks/bench_renderer.py
 
-bench: bench-renderer
+bench-training: setup
+	$(VENV)/python benchmarks/bench_training.py
+
+bench: bench-renderer bench-training
 
 clean:
 	rm -rf .venv client/node_modules .pytest_cache .mypy_cache .ruff_cache

@@ -1,0 +1,152 @@
+"""Issue #3 targets: training quality, time and memory on lego and fern (default preset).
+
+Run: ``.venv/bin/python benchmarks/bench_training.py [--scenes lego fern] [--out DIR]``
+(or ``make bench-training``). For each scene it runs ``nerfhub train --preset default``
+(reusing a finished run in ``--out``), then scores every 8th test view with images written
+by ``nerfhub render --score``: the model at widths 64 and 16 (8 bits) and the baseline at
+width 16. It measures the SMF gain per bit depth (fine-tuned vs plain MLP on truncated
+features, width 16 and 64) on the same views, and writes ``benchmarks/results/
+training.json`` and the table in ``docs/results/training.md``.
+
+Targets (issue #3): lego w64 ≥ 27.0 dB, w16 ≥ 26.0 dB, |w16 − baseline w16| ≤ 0.3 dB,
+SMF gain at 1 bit ≥ 2 dB shrinking with bits, model + baseline ≤ 45 min and ≤ 8 GB;
+fern w64 ≥ 21.0 dB.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+DATA = {
+    "lego": ROOT.parent / "shared" / "data" / "nerf_synthetic" / "lego",
+    "fern": ROOT.parent / "shared" / "data" / "nerf_llff_data" / "fern",
+}
+TARGETS = {"lego": {"64": 27.0, "16": 26.0}, "fern": {"64": 21.0}}
+
+
+def nerfhub(*args: str) -> str:
+    res = subprocess.run([sys.executable, "-m", "nerfhub", *args], capture_output=True,
+                         text=True, check=False)
+    if res.returncode != 0:
+        raise SystemExit(f"nerfhub {' '.join(args)} failed:\n{res.stderr}")
+    return res.stdout
+
+
+def render_score(rep: Path, data: Path, out: Path, width: int) -> dict[str, Any]:
+    target = out / f"w{width}"
+    if not (target / "scores.json").exists():
+        nerfhub("render", "--rep", str(rep), "--data", str(data), "--split", "test",
+                "--every", "8", "--width", str(width), "--score", "--out", str(target))
+    scores: dict[str, Any] = json.loads((target / "scores.json").read_text())
+    return scores
+
+
+def smf_table(rep_dir: Path, data: Path, factor: int) -> dict[str, Any]:
+    from nerfhub.offline.atlas import truncate_bits
+    from nerfhub.offline.dataset import load_dataset
+    from nerfhub.offline.metrics import psnr
+    from nerfhub.offline.render import SceneRenderer
+    from nerfhub.offline.representation import Representation
+
+    rep = Representation.load(rep_dir)
+    test = load_dataset(data, splits=("test",), downscale=factor).split("test")
+    assert test.images is not None
+    picked = range(0, len(test.frames), 8)
+    table: dict[str, Any] = {}
+    for w in (16, 64):
+        for d in range(1, 5):
+            tuned = SceneRenderer.for_variant(rep, width=w, bits=d)
+            plain = SceneRenderer(rep.mesh, truncate_bits(rep.atlas, d), rep.mlp.master.sliced(w))
+            pt = np.mean([psnr(tuned.render(test.frames[k].camera).rgb, test.images[k])
+                          for k in picked])
+            pp = np.mean([psnr(plain.render(test.frames[k].camera).rgb, test.images[k])
+                          for k in picked])
+            table[f"{w}:{d}"] = {"plain_db": float(pp), "tuned_db": float(pt),
+                                 "gain_db": float(pt - pp)}
+    return table
+
+
+def run_scene(name: str, out_root: Path) -> dict[str, Any]:
+    data = DATA[name]
+    out = out_root / name
+    t0 = time.perf_counter()
+    if not (out / "train_report.json").exists():
+        nerfhub("train", str(data), "--out", str(out), "--preset", "default")
+    wall = time.perf_counter() - t0
+    report = json.loads((out / "train_report.json").read_text())
+    renders = out_root / f"{name}-renders"
+    result: dict[str, Any] = {"train_report": report, "bench_wall_s": wall}
+    result["model"] = {str(w): render_score(out / "model", data, renders / "model", w)["psnr_db"]
+                       for w in (16, 32, 48, 64)}
+    result["model_ssim"] = {
+        str(w): render_score(out / "model", data, renders / "model", w)["ssim"] for w in (16, 64)
+    }
+    base = render_score(out / "baseline", data, renders / "baseline", 16)
+    result["baseline"] = {"16": base["psnr_db"], "ssim": base["ssim"]}
+    result["smf"] = smf_table(out / "model", data, int(report["downscale"]))
+    return result
+
+
+def markdown(results: dict[str, Any], command: str) -> str:
+    lines = [
+        "# Training results (issue #3)", "",
+        f"Command: `{command}` (2-core CPU, JAX on CPU). PSNR/SSIM against ground truth on "
+        "every 8th test view, images from `nerfhub render --score`.", "",
+        "| scene | figure | target | measured |", "|---|---|---|---|",
+    ]
+    for name, r in results.items():
+        t = r["train_report"]["timings"]
+        for w in ("64", "48", "32", "16"):
+            tgt = TARGETS.get(name, {}).get(w)
+            lines.append(f"| {name} | model width {w}, 8-bit PSNR | "
+                         f"{'≥ %.1f dB' % tgt if tgt else '—'} | {r['model'][w]:.2f} dB |")
+        lines.append(f"| {name} | model SSIM w64 / w16 | — | {r['model_ssim']['64']:.4f} / "
+                     f"{r['model_ssim']['16']:.4f} |")
+        lines.append(f"| {name} | baseline width 16 PSNR (SSIM) | — | {r['baseline']['16']:.2f} dB "
+                     f"({r['baseline']['ssim']:.4f}) |")
+        lines.append(f"| {name} | progressive w16 − baseline w16 | within 0.3 dB | "
+                     f"{r['model']['16'] - r['baseline']['16']:+.2f} dB |")
+        for d in range(1, 5):
+            g16, g64 = r["smf"][f"16:{d}"], r["smf"][f"64:{d}"]
+            lines.append(f"| {name} | SMF gain at {d} bit (w16 / w64) | "
+                         f"{'≥ 2 dB' if d == 1 else 'shrinking'} | {g16['gain_db']:+.2f} / "
+                         f"{g64['gain_db']:+.2f} dB |")
+        total = t["train_total_s"] / 60
+        lines.append(f"| {name} | training + baking, model + baseline | ≤ 45 min | {total:.1f} min |")
+        lines.append(f"| {name} | peak memory | ≤ 8 GB | "
+                     f"{r['train_report']['peak_memory_gb']:.2f} GB |")
+    return "\n".join(lines) + "\n"
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    ap.add_argument("--scenes", nargs="+", default=["lego", "fern"], choices=sorted(DATA))
+    ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "runs")
+    args = ap.parse_args(argv)
+    missing = [n for n in args.scenes if not DATA[n].exists()]
+    if missing:
+        print(f"skipping {missing}: ../shared/data is absent", file=sys.stderr)
+    results = {n: run_scene(n, args.out) for n in args.scenes if n not in missing}
+    command = "python benchmarks/bench_training.py " + " ".join(argv or sys.argv[1:])
+    (ROOT / "benchmarks" / "results").mkdir(parents=True, exist_ok=True)
+    (ROOT / "benchmarks" / "results" / "training.json").write_text(
+        json.dumps({"command": command, "results": results}, indent=1) + "\n"
+    )
+    md = markdown(results, command)
+    (ROOT / "docs" / "results").mkdir(parents=True, exist_ok=True)
+    (ROOT / "docs" / "results" / "training.md").write_text(md)
+    print(md)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
