@@ -11,7 +11,9 @@ import argparse
 import json
 import os
 import time
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 from nerfhub.atomic import atomic_directory
 from nerfhub.errors import InputError
@@ -59,6 +61,8 @@ def cmd_data_builtin(args: argparse.Namespace) -> int:
 def cmd_demo(args: argparse.Namespace) -> int:
     from nerfhub.offline.builtin import BuiltinSceneConfig, write_builtin_scene
     from nerfhub.offline.datainfo import describe, format_info
+    from nerfhub.offline.presets import preset
+    from nerfhub.offline.train import format_report, train_scene
 
     home = args.home if args.home is not None else default_home()
     scene_dir = home / "scenes" / "builtin"
@@ -71,11 +75,39 @@ def cmd_demo(args: argparse.Namespace) -> int:
     else:
         print(f"the built-in scene is already built in {scene_dir}")
     print(format_info(describe(load_dataset(scene_dir, load_images=False))))
+    model_dir = home / "models" / "builtin"
+    print(f"\ntraining it with the tiny preset into {model_dir} (resumes if interrupted) ...")
+    report = train_scene(scene_dir, model_dir, preset("tiny"), progress=_stage_bars())
+    print(format_report(report))
     print(
-        "\nnext: `nerfhub data info DIR` inspects any dataset; training, serving and the "
-        "viewer arrive with the build/serve issues (see README)."
+        f"\nnext: `nerfhub render --rep {model_dir / 'model'} --out DIR` renders its views; "
+        "serving and the viewer arrive with the server issues (see README)."
     )
     return 0
+
+
+def _stage_bars() -> Callable[[str, int, int, dict[str, object]], None]:
+    """A progress sink drawing one bar per training stage (closed when the next starts)."""
+    bars: dict[str, Any] = {}
+
+    def on_progress(stage: str, done: int, total: int, info: dict[str, object]) -> None:
+        bar = bars.get(stage)
+        if bar is None:
+            for other in bars.values():
+                other.close()
+            bar = bars[stage] = progress_bar(total, stage, "step")
+        bar.total = total
+        bar.update(done - bar.n)
+        shown = {
+            k: (f"{v:.4g}" if isinstance(v, float) else v)
+            for k, v in info.items()
+            if k in ("loss", "psnr", "width", "res")
+        }
+        bar.set_postfix(shown, refresh=False)
+        if done >= total:
+            bar.close()
+
+    return on_progress
 
 
 def _frames_for(args: argparse.Namespace, rep_frames: tuple[Frame, ...]) -> tuple[Frame, ...]:
@@ -167,29 +199,8 @@ def cmd_train(args: argparse.Namespace) -> int:
         config = replace(config, seed=args.seed)
     if args.no_baseline:
         config = replace(config, baseline=False)
-    bars: dict[str, object] = {}
-
-    def on_progress(stage: str, done: int, total: int, info: dict[str, object]) -> None:
-        bar = bars.get(stage)
-        if bar is None:
-            for other in bars.values():
-                other.close()  # type: ignore[attr-defined]
-            bar = bars[stage] = progress_bar(total, stage, "step")
-        bar.total = total  # type: ignore[attr-defined]
-        bar.update(done - bar.n)  # type: ignore[attr-defined]
-        shown = {
-            k: (f"{v:.4g}" if isinstance(v, float) else v)
-            for k, v in info.items()
-            if k in ("loss", "psnr", "width", "res")
-        }
-        bar.set_postfix(shown, refresh=False)  # type: ignore[attr-defined]
-
-    try:
-        report = train_scene(
-            args.data_dir, args.out, config, restart=args.restart, progress=on_progress
-        )
-    finally:
-        for bar in bars.values():
-            bar.close()  # type: ignore[attr-defined]
+    report = train_scene(
+        args.data_dir, args.out, config, restart=args.restart, progress=_stage_bars()
+    )
     print(format_report(report))
     return 0

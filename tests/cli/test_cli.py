@@ -179,11 +179,38 @@ def test_export_writes_the_mobilenerf_files(rep_dir: Path, tmp_path: Path) -> No
     assert (tmp_path / "m" / "shape0.pngfeat1.png").is_file()
 
 
-def test_demo_builds_the_builtin_scene_once_and_lists_it(tmp_path: Path) -> None:
+@pytest.mark.slow
+def test_demo_builds_and_trains_the_builtin_scene_once(tmp_path: Path) -> None:
     first = nerfhub("demo", "--home", tmp_path)
     assert first.returncode == 0, first.stderr
     assert (tmp_path / "scenes" / "builtin" / "transforms_train.json").is_file()
+    assert (tmp_path / "models" / "builtin" / "model" / "mlp.json").is_file()
     assert "synthetic" in first.stdout
+    assert "PSNR" in first.stdout
     again = nerfhub("demo", "--home", tmp_path)
     assert again.returncode == 0
     assert "already built" in again.stdout
+    assert "already trained" in again.stdout
+
+
+@pytest.mark.parametrize(
+    ("extra", "message"),
+    [
+        (["--set", "field.bogus=1"], "bogus"),
+        (["--set", "texels.batch=0"], "batch"),
+        (["--preset", "huge"], "invalid choice"),
+    ],
+)
+def test_train_bad_settings_exit_2_and_write_nothing(
+    builtin_dir: Path, tmp_path: Path, extra: list[str], message: str
+) -> None:
+    res = nerfhub("train", builtin_dir, "--out", tmp_path / "out", *extra)
+    assert res.returncode == 2
+    assert message in res.stderr
+    assert not (tmp_path / "out").exists()
+
+
+def test_train_help_lists_the_settings() -> None:
+    res = nerfhub("train", "--help")
+    assert res.returncode == 0
+    assert "field.fine_steps" in res.stdout or "fine_steps" in res.stdout
