@@ -19,6 +19,7 @@ import functools
 import math
 import time
 from collections.abc import Callable
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -244,10 +245,11 @@ def _sigma_grid(grid: NDArray[np.float32], res: int, shift: float) -> NDArray[np
 
 # -- sampling (host side) -----------------------------------------------------------------
 def _bucket(n: int, floor: int = 4096) -> int:
-    """Round ``n`` up to a power of two so jit sees few distinct shapes."""
+    """Round ``n`` up to 2^k or 1.5·2^k (``floor`` a power of two): few distinct shapes for
+    jit, at most 50 % padding."""
     b = floor
     while b < n:
-        b *= 2
+        b = b * 3 // 2 if b & (b - 1) == 0 else b * 4 // 3
     return b
 
 
@@ -405,44 +407,64 @@ def train_field(
         hull = None if alphas is None else _hull_at(space, res, cameras, alphas)
         if occ is None:
             occ = _occupancy(grid_np, res, config, hull)
-        for i in range(max(done, first), last):
+
+        def make_batch(i: int, occ: NDArray[np.bool_], step_len: float = step_len) -> Any:
             rng = np.random.default_rng([config.seed, i])
-            if (i - first) % config.occupancy_every == 0 and i > first:
-                occ = _occupancy(np.asarray(params["grid"]), res, config, hull)
             idx = rng.integers(0, len(rays), config.batch_rays)
-            batch = pack_samples(rays, idx, occ, space, step_len, rng, config.step_voxels)
-            lr = config.lr * config.lr_final ** ((i - first) / max(steps, 1))
-            params, opt_state, mse = train_step(params, opt_state, batch, np.float32(lr))
-            mse_f = float(mse)
-            if not math.isfinite(mse_f):
-                raise TrainingDiverged(
-                    f"field training diverged at step {i + 1} (loss {mse_f}); the last good "
-                    f"checkpoint is kept",
-                    i + 1,
+            return pack_samples(rays, idx, occ, space, step_len, rng, config.step_voxels)
+
+        def refresh(i: int, first: int = first) -> bool:
+            return (i - first) % config.occupancy_every == 0 and i > first
+
+        # the host packs step i+1's samples while the device runs step i (never across an
+        # occupancy refresh, so every batch is the one a serial run would draw)
+        with ThreadPoolExecutor(max_workers=1) as pool:
+            pending: tuple[int, Future[Any]] | None = None
+            for i in range(max(done, first), last):
+                if refresh(i):
+                    occ = _occupancy(np.asarray(params["grid"]), res, config, hull)
+                if pending is not None and pending[0] == i:
+                    batch = pending[1].result()
+                else:
+                    batch = make_batch(i, occ)
+                nxt = i + 1
+                pending = (
+                    (nxt, pool.submit(make_batch, nxt, occ))
+                    if nxt < last and not refresh(nxt)
+                    else None
                 )
-            info = {
-                "step": i + 1,
-                "res": res,
-                "loss": mse_f,
-                "psnr": -10 * math.log10(max(mse_f, 1e-10)),
-                "samples": int(batch["delta"].shape[0]),
-            }
-            if (i + 1) % 50 == 0 or i + 1 == last:
-                history.append(info)
-            if progress is not None:
-                progress(i + 1, total, info)
-            if checkpointer is not None and (
-                (i + 1) % config.checkpoint_every == 0 or i + 1 == last
-            ):
-                checkpointer.save(
-                    i + 1,
-                    {
-                        "grid": np.asarray(params["grid"]),
-                        "occ": occ,
-                        "opt": leaves(opt_state),
-                        "history": history,
-                    },
-                )
+                lr = config.lr * config.lr_final ** ((i - first) / max(steps, 1))
+                params, opt_state, mse = train_step(params, opt_state, batch, np.float32(lr))
+                mse_f = float(mse)
+                if not math.isfinite(mse_f):
+                    raise TrainingDiverged(
+                        f"field training diverged at step {i + 1} (loss {mse_f}); the last good "
+                        f"checkpoint is kept",
+                        i + 1,
+                    )
+                info = {
+                    "step": i + 1,
+                    "res": res,
+                    "loss": mse_f,
+                    "psnr": -10 * math.log10(max(mse_f, 1e-10)),
+                    "samples": int(batch["delta"].shape[0]),
+                }
+                if (i + 1) % 50 == 0 or i + 1 == last:
+                    history.append(info)
+                if progress is not None:
+                    progress(i + 1, total, info)
+                if checkpointer is not None and (
+                    (i + 1) % config.checkpoint_every == 0 or i + 1 == last
+                ):
+                    checkpointer.save(
+                        i + 1,
+                        {
+                            "grid": np.asarray(params["grid"]),
+                            "occ": occ,
+                            "opt": leaves(opt_state),
+                            "history": history,
+                        },
+                    )
         grid_np = np.asarray(params["grid"])
         opt_leaves = leaves(opt_state)
         done = first = last
