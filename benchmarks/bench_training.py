@@ -34,8 +34,9 @@ TARGETS = {"lego": {"64": 27.0, "16": 26.0}, "fern": {"64": 21.0}}
 
 
 def nerfhub(*args: str) -> str:
-    res = subprocess.run([sys.executable, "-m", "nerfhub", *args], capture_output=True,
-                         text=True, check=False)
+    res = subprocess.run(
+        [sys.executable, "-m", "nerfhub", *args], capture_output=True, text=True, check=False
+    )
     if res.returncode != 0:
         raise SystemExit(f"nerfhub {' '.join(args)} failed:\n{res.stderr}")
     return res.stdout
@@ -44,8 +45,22 @@ def nerfhub(*args: str) -> str:
 def render_score(rep: Path, data: Path, out: Path, width: int) -> dict[str, Any]:
     target = out / f"w{width}"
     if not (target / "scores.json").exists():
-        nerfhub("render", "--rep", str(rep), "--data", str(data), "--split", "test",
-                "--every", "8", "--width", str(width), "--score", "--out", str(target))
+        nerfhub(
+            "render",
+            "--rep",
+            str(rep),
+            "--data",
+            str(data),
+            "--split",
+            "test",
+            "--every",
+            "8",
+            "--width",
+            str(width),
+            "--score",
+            "--out",
+            str(target),
+        )
     scores: dict[str, Any] = json.loads((target / "scores.json").read_text())
     return scores
 
@@ -66,12 +81,17 @@ def smf_table(rep_dir: Path, data: Path, factor: int) -> dict[str, Any]:
         for d in range(1, 5):
             tuned = SceneRenderer.for_variant(rep, width=w, bits=d)
             plain = SceneRenderer(rep.mesh, truncate_bits(rep.atlas, d), rep.mlp.master.sliced(w))
-            pt = np.mean([psnr(tuned.render(test.frames[k].camera).rgb, test.images[k])
-                          for k in picked])
-            pp = np.mean([psnr(plain.render(test.frames[k].camera).rgb, test.images[k])
-                          for k in picked])
-            table[f"{w}:{d}"] = {"plain_db": float(pp), "tuned_db": float(pt),
-                                 "gain_db": float(pt - pp)}
+            pt = np.mean(
+                [psnr(tuned.render(test.frames[k].camera).rgb, test.images[k]) for k in picked]
+            )
+            pp = np.mean(
+                [psnr(plain.render(test.frames[k].camera).rgb, test.images[k]) for k in picked]
+            )
+            table[f"{w}:{d}"] = {
+                "plain_db": float(pp),
+                "tuned_db": float(pt),
+                "gain_db": float(pt - pp),
+            }
     return table
 
 
@@ -85,8 +105,10 @@ def run_scene(name: str, out_root: Path) -> dict[str, Any]:
     report = json.loads((out / "train_report.json").read_text())
     renders = out_root / f"{name}-renders"
     result: dict[str, Any] = {"train_report": report, "bench_wall_s": wall}
-    result["model"] = {str(w): render_score(out / "model", data, renders / "model", w)["psnr_db"]
-                       for w in (16, 32, 48, 64)}
+    result["model"] = {
+        str(w): render_score(out / "model", data, renders / "model", w)["psnr_db"]
+        for w in (16, 32, 48, 64)
+    }
     result["model_ssim"] = {
         str(w): render_score(out / "model", data, renders / "model", w)["ssim"] for w in (16, 64)
     }
@@ -98,32 +120,48 @@ def run_scene(name: str, out_root: Path) -> dict[str, Any]:
 
 def markdown(results: dict[str, Any], command: str) -> str:
     lines = [
-        "# Training results (issue #3)", "",
+        "# Training results (issue #3)",
+        "",
         f"Command: `{command}` (2-core CPU, JAX on CPU). PSNR/SSIM against ground truth on "
-        "every 8th test view, images from `nerfhub render --score`.", "",
-        "| scene | figure | target | measured |", "|---|---|---|---|",
+        "every 8th test view, images from `nerfhub render --score`.",
+        "",
+        "| scene | figure | target | measured |",
+        "|---|---|---|---|",
     ]
     for name, r in results.items():
         t = r["train_report"]["timings"]
         for w in ("64", "48", "32", "16"):
             tgt = TARGETS.get(name, {}).get(w)
-            lines.append(f"| {name} | model width {w}, 8-bit PSNR | "
-                         f"{'≥ %.1f dB' % tgt if tgt else '—'} | {r['model'][w]:.2f} dB |")
-        lines.append(f"| {name} | model SSIM w64 / w16 | — | {r['model_ssim']['64']:.4f} / "
-                     f"{r['model_ssim']['16']:.4f} |")
-        lines.append(f"| {name} | baseline width 16 PSNR (SSIM) | — | {r['baseline']['16']:.2f} dB "
-                     f"({r['baseline']['ssim']:.4f}) |")
-        lines.append(f"| {name} | progressive w16 − baseline w16 | within 0.3 dB | "
-                     f"{r['model']['16'] - r['baseline']['16']:+.2f} dB |")
+            lines.append(
+                f"| {name} | model width {w}, 8-bit PSNR | "
+                f"{f'≥ {tgt:.1f} dB' if tgt else '—'} | {r['model'][w]:.2f} dB |"
+            )
+        lines.append(
+            f"| {name} | model SSIM w64 / w16 | — | {r['model_ssim']['64']:.4f} / "
+            f"{r['model_ssim']['16']:.4f} |"
+        )
+        lines.append(
+            f"| {name} | baseline width 16 PSNR (SSIM) | — | {r['baseline']['16']:.2f} dB "
+            f"({r['baseline']['ssim']:.4f}) |"
+        )
+        lines.append(
+            f"| {name} | progressive w16 − baseline w16 | within 0.3 dB | "
+            f"{r['model']['16'] - r['baseline']['16']:+.2f} dB |"
+        )
         for d in range(1, 5):
             g16, g64 = r["smf"][f"16:{d}"], r["smf"][f"64:{d}"]
-            lines.append(f"| {name} | SMF gain at {d} bit (w16 / w64) | "
-                         f"{'≥ 2 dB' if d == 1 else 'shrinking'} | {g16['gain_db']:+.2f} / "
-                         f"{g64['gain_db']:+.2f} dB |")
+            lines.append(
+                f"| {name} | SMF gain at {d} bit (w16 / w64) | "
+                f"{'≥ 2 dB' if d == 1 else 'shrinking'} | {g16['gain_db']:+.2f} / "
+                f"{g64['gain_db']:+.2f} dB |"
+            )
         total = t["train_total_s"] / 60
-        lines.append(f"| {name} | training + baking, model + baseline | ≤ 45 min | {total:.1f} min |")
-        lines.append(f"| {name} | peak memory | ≤ 8 GB | "
-                     f"{r['train_report']['peak_memory_gb']:.2f} GB |")
+        lines.append(
+            f"| {name} | training + baking, model + baseline | ≤ 45 min | {total:.1f} min |"
+        )
+        lines.append(
+            f"| {name} | peak memory | ≤ 8 GB | {r['train_report']['peak_memory_gb']:.2f} GB |"
+        )
     return "\n".join(lines) + "\n"
 
 

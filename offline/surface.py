@@ -301,3 +301,26 @@ def build_surface(
             f"cameras, fewer than the {min_faces} required — check the poses/bounds"
         )
     return texel_atlas(vertices, faces[seen])
+
+
+def texel_neighbours(surface: TexelMesh) -> NDArray[np.int32]:
+    """Pairs of texels whose triangles share an edge, (E, 2) flat texel indices.
+
+    The un-shared vertices are merged back by exact position (they are copies), every
+    triangle edge is keyed by its two merged vertex ids, and triangles with a common key
+    are neighbours. Texel training uses the pairs for its smoothness prior.
+    """
+    mesh = surface.mesh
+    _, merged = np.unique(mesh.vertices, axis=0, return_inverse=True)
+    f = merged.reshape(-1)[mesh.faces]  # (F, 3) merged vertex ids
+    edges = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
+    edges.sort(axis=1)
+    face_of = np.tile(np.arange(mesh.n_faces), 3)
+    key = edges[:, 0].astype(np.int64) * (int(merged.max()) + 1) + edges[:, 1]
+    order = np.argsort(key, kind="stable")
+    key, face_of = key[order], face_of[order]
+    same = np.flatnonzero(key[1:] == key[:-1])  # consecutive equal keys: a shared edge
+    pairs = np.stack([face_of[same], face_of[same + 1]], axis=1)
+    pairs = pairs[pairs[:, 0] != pairs[:, 1]]
+    texel = surface.texel_of_face()
+    return texel[pairs].astype(np.int32)

@@ -98,6 +98,10 @@ class TexelTrainConfig:
     checkpoint_every: int = 500
     #: steps between history entries, progress reports and divergence checks.
     log_every: int = 100
+    #: weight of the neighbour-smoothness prior: mean squared feature difference between
+    #: texels of adjacent triangles (0 = off; needs ``neighbours`` in ``train_texels``).
+    #: It fills in texels few training pixels see and removes speckle in novel views.
+    smooth_weight: float = 0.0
 
     def __post_init__(self) -> None:
         widths = tuple(sorted({int(w) for w in self.widths}))
@@ -114,6 +118,8 @@ class TexelTrainConfig:
             value = float(getattr(self, name))
             if not (np.isfinite(value) and value > 0):
                 raise InputError(f"{name} must be positive and finite, got {value}")
+        if not (np.isfinite(self.smooth_weight) and self.smooth_weight >= 0):
+            raise InputError(f"smooth_weight must be >= 0, got {self.smooth_weight}")
         if not (np.isfinite(self.init_logit_std) and self.init_logit_std >= 0):
             raise InputError(f"init_logit_std must be >= 0, got {self.init_logit_std}")
 
@@ -233,6 +239,15 @@ def batch_loss(
     return jnp.mean((rgb - target) ** 2)
 
 
+def smoothness(logits: Any, edges: Any) -> Any:
+    """Mean squared difference of the features of adjacent texels, ``edges`` (E, 2)."""
+    import jax
+    import jax.numpy as jnp
+
+    f = jax.nn.sigmoid(logits)
+    return jnp.mean((f[edges[:, 0]] - f[edges[:, 1]]) ** 2)
+
+
 def _step_impl(
     params: dict[str, Any],
     opt_f: Any,
@@ -243,13 +258,21 @@ def _step_impl(
     lr_f: Any,
     lr_m: Any,
     quant: Any,
+    edges: Any,
+    smooth: Any,
     *,
     width: int,
 ) -> tuple[dict[str, Any], Any, Any, Any]:
-    """One Adam step on a batch at MLP width ``width`` (static: one compile per width)."""
+    """One Adam step on a batch at MLP width ``width`` (static: one compile per width).
+
+    The returned loss is the photometric MSE alone (what PSNR is computed from)."""
     import jax
 
-    loss, grads = jax.value_and_grad(batch_loss)(params, blocks, dirs, target, quant, width)
+    def total(params: dict[str, Any]) -> Any:
+        mse = batch_loss(params, blocks, dirs, target, quant, width)
+        return mse + smooth * smoothness(params["logits"], edges), mse
+
+    (_, loss), grads = jax.value_and_grad(total, has_aux=True)(params)
     adam = _adam()
     up_f, opt_f = adam.update(grads["logits"], opt_f)
     up_m, opt_m = adam.update(grads["mlp"], opt_m)
@@ -379,6 +402,7 @@ def train_texels(
     init_logits: NDArray[np.floating] | None,
     config: TexelTrainConfig,
     progress: Progress | None = None,
+    neighbours: NDArray[np.integer] | None = None,
     checkpointer: Checkpointer | None = None,
 ) -> TexelTrainResult:
     """Constrained progressive training of the texel features and the master MLP (§3.1.1).
@@ -427,6 +451,13 @@ def train_texels(
         opt_m = restore_like(opt_m, saved[1]["opt_m"])
 
     step_fn = _train_step()
+    if neighbours is not None and len(neighbours) and config.smooth_weight > 0:
+        edges = jnp.asarray(np.asarray(neighbours, np.int32))
+        if int(edges.max()) >= n_texels or int(edges.min()) < 0:
+            raise InputError(f"neighbour pairs index texels outside 0..{n_texels - 1}")
+        smooth = np.float32(config.smooth_weight)
+    else:
+        edges, smooth = jnp.zeros((1, 2), jnp.int32), np.float32(0.0)
     window = LossWindow()
     blocks_all, dirs_all, target_all = pixels.texel_blocks, pixels.directions, pixels.target
     for step in range(start, total):
@@ -445,6 +476,8 @@ def train_texels(
             decayed_lr(config.lr_features, config.lr_final_ratio, step, total),
             decayed_lr(config.lr_mlp, config.lr_final_ratio, step, total),
             np.float32(phase.quantized),
+            edges,
+            smooth,
             width=width,
         )
         window.add(step, phase.name, width, loss)

@@ -44,7 +44,7 @@ from nerfhub.offline.render import SceneRenderer
 from nerfhub.offline.representation import Representation
 from nerfhub.offline.smf import finetune_smf
 from nerfhub.offline.space import SceneSpace, space_for
-from nerfhub.offline.surface import TexelMesh, build_surface, face_centroids
+from nerfhub.offline.surface import TexelMesh, build_surface, face_centroids, texel_neighbours
 from nerfhub.offline.texture_train import train_texels
 
 #: A progress sink: ``(stage, done, total, info)``; the CLI draws bars from it.
@@ -65,21 +65,50 @@ def downscale_for(ds: SceneDataset, config: TrainConfig) -> int:
     return ds.width // target
 
 
-def _fingerprint(data_dir: Path, config: TrainConfig) -> dict[str, Any]:
-    return {"data": str(Path(data_dir).resolve()), "config": asdict(config)}
+STAGES = ("field", "surface", "texels", "smf", "baseline")
+_ARTIFACTS = {
+    "field": ("field.ckpt.npz", "field.npz"),
+    "surface": ("surface.npz",),
+    "texels": ("texels.ckpt.npz",),
+    "smf": ("smf.ckpt.npz",),
+    "baseline": ("baseline.ckpt.npz",),
+}
 
 
-def _check_work(work: Path, fingerprint: dict[str, Any]) -> None:
-    path = work / "config.json"
-    canonical = json.loads(json.dumps(fingerprint))
-    if path.exists():
-        if json.loads(path.read_text()) != canonical:
-            raise InputError(
-                f"{work}: holds a run with other settings or data; pass --restart to discard "
-                "it or choose another --out"
-            )
-    else:
-        atomic_write_text(path, json.dumps(canonical, indent=1))
+def stage_fingerprints(data_dir: Path, config: TrainConfig) -> dict[str, Any]:
+    """What each stage's result depends on: its own settings and every earlier stage's."""
+    field = {
+        "data": str(Path(data_dir).resolve()),
+        "synthetic_width": config.synthetic_width,
+        "forward_width": config.forward_width,
+        "field": asdict(config.field),
+    }
+    surface = {**field, "surface_alpha": config.surface_alpha, "supersample": config.supersample}
+    texels = {**surface, "texels": asdict(config.texels)}
+    out = {
+        "field": field,
+        "surface": surface,
+        "texels": texels,
+        "smf": {**texels, "smf": asdict(config.smf)},
+        "baseline": texels,
+    }
+    return json.loads(json.dumps(out))  # canonical (tuples become lists)
+
+
+def sync_work(work: Path, fingerprints: dict[str, Any], log: Callable[[str], None]) -> list[str]:
+    """Discard the checkpoints and caches of every stage whose inputs changed since they
+    were written (and so of every later stage); returns the stages that must run."""
+    path = work / "stages.json"
+    saved = json.loads(path.read_text()) if path.exists() else {}
+    stale = [stage for stage in STAGES if saved.get(stage) != fingerprints[stage]]
+    changed = [st for st in stale if st in saved]
+    if changed:
+        log(f"settings changed: recomputing {', '.join(changed)} (earlier stages are reused)")
+    for stage in stale:
+        for name in _ARTIFACTS[stage]:
+            (work / name).unlink(missing_ok=True)
+    atomic_write_text(path, json.dumps(fingerprints, indent=1))
+    return stale
 
 
 def _stage_field(
@@ -221,13 +250,15 @@ def train_scene(
     out = Path(out_dir)
     work = out / "work"
     report_path = out / "train_report.json"
+    fingerprints = stage_fingerprints(Path(data_dir), config)
     if restart and out.exists():
         shutil.rmtree(work, ignore_errors=True)
         report_path.unlink(missing_ok=True)
     elif report_path.exists():
-        log(f"{out}: already trained (pass --restart to train again)")
         report: dict[str, Any] = json.loads(report_path.read_text())
-        return report
+        if report.get("fingerprints") == fingerprints and report.get("baseline") == config.baseline:
+            log(f"{out}: already trained (pass --restart to train again)")
+            return report
     progress = progress or (lambda *a: None)
     t0 = time.perf_counter()
     timings: dict[str, float] = {}
@@ -235,7 +266,7 @@ def train_scene(
     header = load_dataset(data_dir, load_images=False)
     factor = downscale_for(header, config)
     work.mkdir(parents=True, exist_ok=True)
-    _check_work(work, _fingerprint(Path(data_dir), config))
+    sync_work(work, fingerprints, log)
     ds = load_dataset(data_dir, splits=("train",), downscale=factor)
     all_frames = load_dataset(data_dir, downscale=factor, load_images=False).frames()
     train = ds.split("train")
@@ -272,6 +303,7 @@ def train_scene(
         supersample=config.supersample,
     )
     init = initial_logits(surface, field)
+    neighbours = texel_neighbours(surface)
     timings["pixels_s"] = time.perf_counter() - t
 
     def bar(stage: str) -> Callable[[int, int, dict[str, Any]], None]:
@@ -284,6 +316,7 @@ def train_scene(
         init,
         config.texels,
         progress=bar("texels"),
+        neighbours=neighbours,
         checkpointer=Checkpointer(work, "texels"),
     )
     timings["texels_s"] = time.perf_counter() - t
@@ -329,6 +362,7 @@ def train_scene(
             init,
             base_cfg,
             progress=bar("baseline"),
+            neighbours=neighbours,
             checkpointer=Checkpointer(work, "baseline"),
         )
         timings["baseline_s"] = time.perf_counter() - t
@@ -351,6 +385,8 @@ def train_scene(
         "dataset": str(ds.root),
         "scene_type": ds.scene_type,
         "preset": config.preset,
+        "fingerprints": fingerprints,
+        "baseline": config.baseline,
         "resolution": [cam0.width, cam0.height],
         "downscale": factor,
         "triangles": surface.mesh.n_faces,

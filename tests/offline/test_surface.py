@@ -292,3 +292,15 @@ def test_build_surface_without_a_seen_triangle_raises() -> None:
         build_surface(
             sphere_density(space), space, LEVEL, [camera_at(-eye, np.zeros(3))], min_faces=10**6
         )
+
+
+def test_texel_neighbours_pair_the_triangles_sharing_an_edge() -> None:
+    from nerfhub.offline.surface import texel_neighbours
+
+    # two triangles sharing the edge (1, 2), plus a third touching only vertex 2
+    verts = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0], [5, 5, 0], [6, 5, 0]],
+                     np.float32)
+    faces = np.array([[0, 1, 2], [1, 3, 2], [2, 4, 5]])
+    surface = texel_atlas(verts, faces)
+    pairs = texel_neighbours(surface)
+    assert sorted(map(tuple, np.sort(pairs, axis=1).tolist())) == [(0, 1)]

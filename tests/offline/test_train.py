@@ -98,14 +98,25 @@ def test_an_interrupted_run_resumes_to_the_same_result(
             assert (out / name / f).read_bytes() == (trained / name / f).read_bytes(), (name, f)
 
 
-def test_rerunning_with_other_settings_is_refused(trained: Path, data: Path) -> None:
-    (trained / "train_report.json").rename(trained / "report.bak")
-    try:
-        other = replace(small_config(), seed=5)
-        with pytest.raises(InputError, match="other settings"):
-            train_scene(data, trained, other, log=lambda _: None)
-    finally:
-        (trained / "report.bak").rename(trained / "train_report.json")
+def test_changed_later_settings_reuse_the_earlier_stages(
+    trained: Path, data: Path, tmp_path: Path
+) -> None:
+    import shutil
+
+    out = tmp_path / "copy"
+    shutil.copytree(trained, out)
+    field_cache = (out / "work" / "field.npz").stat().st_mtime_ns
+    said: list[str] = []
+    other = replace(small_config(), smf=replace(small_config().smf, steps=20))
+    train_scene(data, out, other, log=said.append)
+    assert any("recomputing smf" in line for line in said), said
+    assert (out / "work" / "field.npz").stat().st_mtime_ns == field_cache
+    assert (out / "model" / "feat0.png").read_bytes() == (
+        trained / "model" / "feat0.png"
+    ).read_bytes()
+    assert (out / "model" / "mlp.json").read_bytes() != (
+        trained / "model" / "mlp.json"
+    ).read_bytes()
 
 
 def test_blank_images_are_refused(tmp_path: Path, data: Path) -> None:
