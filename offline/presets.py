@@ -39,6 +39,9 @@ class TrainConfig:
     field: FieldConfig = dc_field(default_factory=FieldConfig)
     #: iso level of marching cubes, as the opacity of one voxel of material
     surface_alpha: float = 0.5
+    #: texels per triangle side in the atlas: 1 (one texel per triangle) or 2 (2×2 blocks,
+    #: three corner texels per triangle: finer texture detail for 4× the atlas)
+    texels_per_triangle: int = 1
     #: G-buffer supersampling (the viewer's, MobileNeRF's: 2)
     supersample: int = 2
     #: stage 3: texels + slimmable MLP (constrained progressive training, paper §3.1.1)
@@ -53,6 +56,8 @@ class TrainConfig:
         self.field.validate()
         if not 0.0 < self.surface_alpha < 1.0:
             raise InputError(f"surface_alpha must be in (0, 1), got {self.surface_alpha}")
+        if self.texels_per_triangle not in (1, 2):
+            raise InputError(f"texels_per_triangle must be 1 or 2, got {self.texels_per_triangle}")
         if not 1 <= self.supersample <= 4:
             raise InputError(f"supersample must be 1..4, got {self.supersample}")
         for name in ("synthetic_width", "forward_width"):

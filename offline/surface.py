@@ -202,13 +202,26 @@ class TexelMesh:
     mesh: Mesh
     atlas_width: int
     atlas_height: int
+    #: texels per triangle side: 1 = one texel per triangle; 2 = a 2×2 block per triangle,
+    #: its three corners UV-mapped to three of the texels (the fourth is a spare), so the
+    #: features vary across the triangle (``texel_atlas``)
+    cell: int = 1
 
     def __post_init__(self) -> None:
         if self.atlas_width < 1 or self.atlas_height < 1:
             raise InputError(
                 f"atlas must be at least 1×1, got {self.atlas_width}×{self.atlas_height}"
             )
-        if self.mesh.n_faces > self.n_texels:
+        if self.cell not in (1, 2):
+            raise InputError(f"texels per triangle side must be 1 or 2, got {self.cell}")
+        if self.cell == 2:
+            cols = self.atlas_width // 2
+            if self.mesh.n_faces > cols * (self.atlas_height // 2):
+                raise InputError(
+                    f"{self.mesh.n_faces} triangles do not fit a "
+                    f"{self.atlas_width}×{self.atlas_height} atlas (2×2 texels each)"
+                )
+        elif self.mesh.n_faces > self.n_texels:
             raise InputError(
                 f"{self.mesh.n_faces} triangles do not fit a "
                 f"{self.atlas_width}×{self.atlas_height} atlas (one texel each)"
@@ -223,12 +236,26 @@ class TexelMesh:
     def used(self) -> BoolArray:
         """(atlas_height, atlas_width) bool: True for the texels owned by a triangle."""
         flat = np.zeros(self.n_texels, dtype=np.bool_)
-        flat[: self.mesh.n_faces] = True
+        flat[self.texels_of_faces().reshape(-1)] = True
         return flat.reshape(self.atlas_height, self.atlas_width)
 
     def texel_of_face(self) -> NDArray[np.int64]:
-        """(F,) flat texel index ``row · atlas_width + col`` of each triangle (= arange)."""
-        return np.arange(self.mesh.n_faces, dtype=np.int64)
+        """(F,) flat texel index ``row · atlas_width + col`` of each triangle's first texel
+        (with one texel per triangle: ``arange(F)``)."""
+        return self.texels_of_faces()[:, 0]
+
+    def texels_of_faces(self) -> NDArray[np.int64]:
+        """(F, cell²) flat texels of each triangle: with cell 2, the texels of its corners
+        0, 1, 2 and then the spare."""
+        n = self.mesh.n_faces
+        if self.cell == 1:
+            return np.arange(n, dtype=np.int64)[:, None]
+        br, bc = np.divmod(np.arange(n, dtype=np.int64), self.atlas_width // 2)
+        top, bottom, left, right = 2 * br, 2 * br + 1, 2 * bc, 2 * bc + 1
+        w = self.atlas_width
+        return np.stack(
+            [bottom * w + left, bottom * w + right, top * w + left, top * w + right], axis=1
+        )
 
 
 def atlas_size(n_faces: int) -> tuple[int, int]:
@@ -248,12 +275,39 @@ def _round_up(n: int, multiple: int) -> int:
     return max(multiple, -(-n // multiple) * multiple)
 
 
-def texel_atlas(vertices: NDArray[Any], faces: NDArray[Any]) -> TexelMesh:
-    """Unshare the vertices (3 per triangle, like MobileNeRF's quads) and give triangle ``t``
-    texel ``t``: all three UVs at that texel's centre ``u = (col + ½)/W``,
-    ``v = 1 − (row + ½)/H`` (docs/formats.md: row 0 is the top, ``v`` up)."""
+def texel_atlas(vertices: NDArray[Any], faces: NDArray[Any], cell: int = 1) -> TexelMesh:
+    """Unshare the vertices (3 per triangle, like MobileNeRF's quads) and map each triangle
+    into the atlas.
+
+    ``cell = 1``: triangle ``t`` gets texel ``t``, all three UVs at that texel's centre
+    ``u = (col + ½)/W``, ``v = 1 − (row + ½)/H`` (docs/formats.md: row 0 is the top).
+    ``cell = 2``: triangle ``t`` gets the 2×2 block ``t``; its corners 0, 1, 2 sit at the
+    centres of the block's bottom-left, bottom-right and top-left texels, so nearest
+    sampling splits the triangle into three regions of their own features (the top-right
+    texel, beyond the hypotenuse, is a spare that no interior point samples).
+    """
     v, f = _check_triangles(vertices, faces)
     n = int(f.shape[0])
+    if cell == 2:
+        cols, rows = atlas_size(n)
+        width, height = 2 * cols, 2 * rows
+        surface = TexelMesh(
+            Mesh(
+                v[f].reshape(-1, 3),
+                np.zeros((3 * n, 2), np.float32),
+                np.arange(3 * n, dtype=np.int32).reshape(n, 3),
+            ),
+            width,
+            height,
+            cell=2,
+        )
+        corners = surface.texels_of_faces()[:, :3].reshape(-1)
+        row, col = np.divmod(corners, width)
+        uv = np.stack([(col + 0.5) / width, 1.0 - (row + 0.5) / height], axis=1)
+        mesh = Mesh(surface.mesh.vertices, uv.astype(np.float32), surface.mesh.faces)
+        return TexelMesh(mesh=mesh, atlas_width=width, atlas_height=height, cell=2)
+    if cell != 1:
+        raise InputError(f"texels per triangle side must be 1 or 2, got {cell}")
     width, height = atlas_size(n)
     row, col = np.divmod(np.arange(n), width)
     uv = np.stack([(col + 0.5) / width, 1.0 - (row + 0.5) / height], axis=1)
@@ -280,6 +334,7 @@ def build_surface(
     cameras: Iterable[Camera | Frame],
     supersample: int = 2,
     min_faces: int = 1,
+    cell: int = 1,
 ) -> TexelMesh:
     """Marching cubes → keep the triangles the training cameras see → one texel each.
 
@@ -300,27 +355,41 @@ def build_surface(
             f"only {n_seen} of {faces.shape[0]} surface triangles are seen by the training "
             f"cameras, fewer than the {min_faces} required — check the poses/bounds"
         )
-    return texel_atlas(vertices, faces[seen])
+    return texel_atlas(vertices, faces[seen], cell)
 
 
 def texel_neighbours(surface: TexelMesh) -> NDArray[np.int32]:
-    """Pairs of texels whose triangles share an edge, (E, 2) flat texel indices.
+    """Pairs of neighbouring texels, (E, 2) flat texel indices.
 
-    The un-shared vertices are merged back by exact position (they are copies), every
-    triangle edge is keyed by its two merged vertex ids, and triangles with a common key
-    are neighbours. Texel training uses the pairs for its smoothness prior.
+    The un-shared vertices are merged back by exact position (they are copies) and every
+    triangle edge is keyed by its two merged vertex ids; triangles with a common key are
+    neighbours. With one texel per triangle a pair is the two triangles' texels; with 2×2
+    blocks the texels at the same shared vertex are paired (both ends of the edge), and
+    each block's own texels are paired with each other. Texel training uses the pairs for
+    its smoothness prior.
     """
     mesh = surface.mesh
     _, merged = np.unique(mesh.vertices, axis=0, return_inverse=True)
     f = merged.reshape(-1)[mesh.faces]  # (F, 3) merged vertex ids
-    edges = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
-    edges.sort(axis=1)
-    face_of = np.tile(np.arange(mesh.n_faces), 3)
-    key = edges[:, 0].astype(np.int64) * (int(merged.max()) + 1) + edges[:, 1]
+    slots = np.array([[0, 1], [1, 2], [2, 0]])
+    ends = f[:, slots].reshape(-1, 2)  # (3F, 2) vertex ids of each edge
+    slot = np.tile(slots, (mesh.n_faces, 1))
+    face = np.repeat(np.arange(mesh.n_faces), 3)
+    swap = ends[:, 0] > ends[:, 1]
+    ends[swap] = ends[swap][:, ::-1]
+    slot[swap] = slot[swap][:, ::-1]
+    key = ends[:, 0].astype(np.int64) * (int(merged.max()) + 1) + ends[:, 1]
     order = np.argsort(key, kind="stable")
-    key, face_of = key[order], face_of[order]
+    key, face, slot = key[order], face[order], slot[order]
     same = np.flatnonzero(key[1:] == key[:-1])  # consecutive equal keys: a shared edge
-    pairs = np.stack([face_of[same], face_of[same + 1]], axis=1)
-    pairs = pairs[pairs[:, 0] != pairs[:, 1]]
-    texel = surface.texel_of_face()
-    return texel[pairs].astype(np.int32)
+    same = same[face[same] != face[same + 1]]
+    texels = surface.texels_of_faces()
+    if surface.cell == 1:
+        pairs = np.stack([texels[face[same], 0], texels[face[same + 1], 0]], axis=1)
+        return pairs.astype(np.int32)
+    a, b = face[same], face[same + 1]
+    across = [
+        np.stack([texels[a, slot[same, e]], texels[b, slot[same + 1, e]]], axis=1) for e in (0, 1)
+    ]
+    inner = [texels[:, [i, j]] for i, j in ((0, 1), (1, 2), (2, 0), (3, 1), (3, 2))]
+    return np.concatenate(across + inner).astype(np.int32)

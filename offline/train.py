@@ -83,7 +83,12 @@ def stage_fingerprints(data_dir: Path, config: TrainConfig) -> dict[str, Any]:
         "forward_width": config.forward_width,
         "field": asdict(config.field),
     }
-    surface = {**field, "surface_alpha": config.surface_alpha, "supersample": config.supersample}
+    surface = {
+        **field,
+        "surface_alpha": config.surface_alpha,
+        "supersample": config.supersample,
+        "texels_per_triangle": config.texels_per_triangle,
+    }
     texels = {**surface, "texels": asdict(config.texels)}
     out = {
         "field": field,
@@ -144,14 +149,21 @@ def _stage_surface(
     if cache.exists():
         with np.load(cache) as z:
             mesh = Mesh(z["vertices"], z["uvs"], z["faces"])
-            return TexelMesh(mesh, int(z["atlas_width"]), int(z["atlas_height"]))
+            return TexelMesh(mesh, int(z["atlas_width"]), int(z["atlas_height"]), int(z["cell"]))
     train = ds.split("train")
     cams = [f.camera for f in train.frames]
     alpha = config.surface_alpha
     if ds.scene_type == "synthetic" and train.alpha is not None and train.alpha.min() < 1.0:
         alpha = choose_surface_alpha(field, cams, list(train.alpha))
     level = field.surface_level(alpha)
-    surface = build_surface(field.density, field.space, level, cams, config.supersample)
+    surface = build_surface(
+        field.density,
+        field.space,
+        level,
+        cams,
+        config.supersample,
+        cell=config.texels_per_triangle,
+    )
     m = surface.mesh
     _save_npz(
         cache,
@@ -160,6 +172,7 @@ def _stage_surface(
         faces=m.faces,
         atlas_width=surface.atlas_width,
         atlas_height=surface.atlas_height,
+        cell=surface.cell,
     )
     return surface
 
@@ -207,10 +220,10 @@ def initial_logits(surface: TexelMesh, field: FieldResult) -> NDArray[np.float32
     unit = field.space.to_unit(field.space.to_space(centroids)).clip(0.0, 1.0)
     coords = (unit * (field.resolution - 1)).T
     feats = np.full((surface.n_texels, 8), 0.5, np.float64)
+    texels = surface.texels_of_faces()
     for c in range(3):
-        feats[surface.texel_of_face(), c] = map_coordinates(
-            field.color[..., c], coords, order=1, mode="nearest"
-        )
+        colour = map_coordinates(field.color[..., c], coords, order=1, mode="nearest")
+        feats[texels.reshape(-1), c] = np.repeat(colour, texels.shape[1])
     feats = feats.clip(0.02, 0.98)
     return np.log(feats / (1.0 - feats)).astype(np.float32)
 

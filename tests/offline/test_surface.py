@@ -304,3 +304,37 @@ def test_texel_neighbours_pair_the_triangles_sharing_an_edge() -> None:
     surface = texel_atlas(verts, faces)
     pairs = texel_neighbours(surface)
     assert sorted(map(tuple, np.sort(pairs, axis=1).tolist())) == [(0, 1)]
+
+
+def test_two_by_two_cells_map_each_corner_to_its_own_texel() -> None:
+    from nerfhub.offline.atlas import FeatureAtlas
+    from nerfhub.offline.camera import Camera, look_at
+    from nerfhub.offline.mlp import MLPWeights
+    from nerfhub.offline.render import SceneRenderer
+    from nerfhub.offline.surface import texel_neighbours
+
+    verts = np.array([[-1, -1, 0], [1, -1, 0], [-1, 1, 0], [1, 1, 0]], np.float32)
+    faces = np.array([[0, 1, 2], [1, 3, 2]])
+    surface = texel_atlas(verts, faces, cell=2)
+    assert surface.cell == 2
+    texels = surface.texels_of_faces()
+    assert texels.shape == (2, 4)
+    assert len(np.unique(texels)) == 8
+    assert surface.used.sum() == 8
+    # each triangle's three UVs point at the centres of its corner texels
+    uv = surface.mesh.uvs.reshape(2, 3, 2)
+    col = np.floor(uv[..., 0] * surface.atlas_width).astype(int)
+    row = np.floor((1 - uv[..., 1]) * surface.atlas_height).astype(int)
+    np.testing.assert_array_equal(row * surface.atlas_width + col, texels[:, :3])
+    # rendering head-on never samples a spare texel
+    feats = np.zeros((surface.atlas_height, surface.atlas_width, 8))
+    atlas = FeatureAtlas.from_float(feats, surface.used)
+    cam = Camera(32, 32, 16, 16, 16, 16, look_at(np.array([0, 0, 2.0]), np.zeros(3),
+                                                  np.array([0, 1.0, 0])))
+    seen = SceneRenderer(surface.mesh, atlas, MLPWeights.random(16)).fragments(cam).texel
+    assert set(np.unique(seen[seen >= 0])) <= set(texels[:, :3].reshape(-1).tolist())
+    pairs = np.sort(texel_neighbours(surface), axis=1)
+    # across the shared edge (vertices 1 and 2): corner texels at those vertices are paired
+    assert (min(texels[0, 1], texels[1, 0]), max(texels[0, 1], texels[1, 0])) in set(
+        map(tuple, pairs.tolist())
+    )
