@@ -298,8 +298,7 @@ def test_texel_neighbours_pair_the_triangles_sharing_an_edge() -> None:
     from nerfhub.offline.surface import texel_neighbours
 
     # two triangles sharing the edge (1, 2), plus a third touching only vertex 2
-    verts = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0], [5, 5, 0], [6, 5, 0]],
-                     np.float32)
+    verts = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0], [5, 5, 0], [6, 5, 0]], np.float32)
     faces = np.array([[0, 1, 2], [1, 3, 2], [2, 4, 5]])
     surface = texel_atlas(verts, faces)
     pairs = texel_neighbours(surface)
@@ -329,8 +328,9 @@ def test_two_by_two_cells_map_each_corner_to_its_own_texel() -> None:
     # rendering head-on never samples a spare texel
     feats = np.zeros((surface.atlas_height, surface.atlas_width, 8))
     atlas = FeatureAtlas.from_float(feats, surface.used)
-    cam = Camera(32, 32, 16, 16, 16, 16, look_at(np.array([0, 0, 2.0]), np.zeros(3),
-                                                  np.array([0, 1.0, 0])))
+    cam = Camera(
+        32, 32, 16, 16, 16, 16, look_at(np.array([0, 0, 2.0]), np.zeros(3), np.array([0, 1.0, 0]))
+    )
     seen = SceneRenderer(surface.mesh, atlas, MLPWeights.random(16)).fragments(cam).texel
     assert set(np.unique(seen[seen >= 0])) <= set(texels[:, :3].reshape(-1).tolist())
     pairs = np.sort(texel_neighbours(surface), axis=1)
