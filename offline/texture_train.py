@@ -98,6 +98,10 @@ class TexelTrainConfig:
     checkpoint_every: int = 500
     #: steps between history entries, progress reports and divergence checks.
     log_every: int = 100
+    #: how each step picks its width among the active ones: "uniform" (the paper's random
+    #: sampling) or "inverse" (probability ∝ 1/width: the narrow widths, which join last
+    #: and have the least capacity, get more of the steps)
+    width_sampling: str = "uniform"
     #: weight of the neighbour-smoothness prior: mean squared feature difference between
     #: texels of adjacent triangles (0 = off; needs ``neighbours`` in ``train_texels``).
     #: It fills in texels few training pixels see and removes speckle in novel views.
@@ -118,6 +122,10 @@ class TexelTrainConfig:
             value = float(getattr(self, name))
             if not (np.isfinite(value) and value > 0):
                 raise InputError(f"{name} must be positive and finite, got {value}")
+        if self.width_sampling not in ("uniform", "inverse"):
+            raise InputError(
+                f"width_sampling must be uniform or inverse, got {self.width_sampling!r}"
+            )
         if not (np.isfinite(self.smooth_weight) and self.smooth_weight >= 0):
             raise InputError(f"smooth_weight must be >= 0, got {self.smooth_weight}")
         if not (np.isfinite(self.init_logit_std) and self.init_logit_std >= 0):
@@ -168,12 +176,31 @@ class TexelTrainResult:
 
 
 def sample_step(
-    seed: int, step: int, n_pixels: int, batch: int, n_active: int
+    seed: int,
+    step: int,
+    n_pixels: int,
+    batch: int,
+    n_active: int,
+    weights: NDArray[np.floating] | None = None,
 ) -> tuple[int, NDArray[np.int64]]:
-    """Step ``step``'s random choices: the index of its width in the active set, its batch."""
+    """Step ``step``'s random choices: the index of its width in the active set (uniform,
+    or with probabilities ``weights``), and its batch."""
     rng = np.random.default_rng([int(seed), int(step)])
-    width_index = int(rng.integers(n_active))
+    if weights is None:
+        width_index = int(rng.integers(n_active))
+    else:
+        p = np.asarray(weights, np.float64)
+        width_index = int(np.searchsorted(np.cumsum(p / p.sum()), rng.random(), side="right"))
+        width_index = min(width_index, n_active - 1)
     return width_index, rng.integers(0, n_pixels, size=batch)
+
+
+def width_weights(widths: tuple[int, ...], rule: str) -> NDArray[np.float64] | None:
+    """Sampling probabilities of the active widths: None (uniform) or ∝ 1/width."""
+    if rule == "uniform" or len(widths) == 1:
+        return None
+    w = 1.0 / np.asarray(widths, np.float64)
+    return w / w.sum()
 
 
 def decayed_lr(lr: float, ratio: float, step: int, total: int) -> np.float32:
@@ -464,7 +491,14 @@ def train_texels(
         phase = next(p for p in phases if p.start <= step < p.stop)
         if step == reorder_at:
             params, opt_m = _reorder(params, opt_m)
-        wi, idx = sample_step(config.seed, step, pixels.n_pixels, config.batch, len(phase.widths))
+        wi, idx = sample_step(
+            config.seed,
+            step,
+            pixels.n_pixels,
+            config.batch,
+            len(phase.widths),
+            width_weights(phase.widths, config.width_sampling),
+        )
         width = phase.widths[wi]
         params, opt_f, opt_m, loss = step_fn(
             params,

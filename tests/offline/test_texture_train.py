@@ -126,6 +126,19 @@ def test_width_sampling_is_uniform_over_the_active_set() -> None:
     np.testing.assert_array_equal(a[1], b[1])
 
 
+def test_inverse_width_sampling_favours_the_narrow_widths() -> None:
+    from nerfhub.offline.texture_train import width_weights
+
+    widths = (64, 48, 32, 16)
+    p = width_weights(widths, "inverse")
+    assert p is not None
+    picks = [sample_step(0, s, 100, 4, 4, p)[0] for s in range(4000)]
+    counts = np.bincount(picks, minlength=4) / 4000
+    np.testing.assert_allclose(counts, p, atol=0.03)
+    assert counts[3] > counts[0]
+    assert width_weights(widths, "uniform") is None
+
+
 class _CrashError(Exception):
     pass
 
