@@ -121,6 +121,22 @@ def _frames_for(args: argparse.Namespace, rep_frames: tuple[Frame, ...]) -> tupl
     return frames
 
 
+def _matching_downscale(data: Path, rep_frames: tuple[Frame, ...], split: str) -> int:
+    """The dataset downscale that gives the resolution the representation was trained at
+    (its stored cameras), so renders are scored against images of their own size."""
+    header = load_dataset(data, splits=(split,), load_images=False)
+    stored = [f.camera for f in rep_frames if f.split == split]
+    if not stored or stored[0].width >= header.width:
+        return 1
+    factor = header.width // stored[0].width
+    if header.width // factor != stored[0].width:
+        raise InputError(
+            f"{data}: its {header.width}px images do not downscale to the representation's "
+            f"{stored[0].width}px cameras by an integer factor"
+        )
+    return factor
+
+
 def cmd_render(args: argparse.Namespace) -> int:
     from nerfhub.offline.images import write_png
     from nerfhub.offline.metrics import score_set
@@ -132,7 +148,8 @@ def cmd_render(args: argparse.Namespace) -> int:
     rep = Representation.load(args.rep)
     targets = None
     if args.data is not None:
-        ds = load_dataset(args.data, splits=(args.split,), load_images=args.score)
+        factor = _matching_downscale(args.data, rep.frames, args.split)
+        ds = load_dataset(args.data, splits=(args.split,), load_images=args.score, downscale=factor)
         split = ds.split(args.split)
         frames = split.frames
         targets = split.images

@@ -214,3 +214,20 @@ def test_train_help_lists_the_settings() -> None:
     res = nerfhub("train", "--help")
     assert res.returncode == 0
     assert "field.fine_steps" in res.stdout or "fine_steps" in res.stdout
+
+
+def test_render_with_data_matches_the_representations_resolution(
+    builtin_dir: Path, tmp_path: Path
+) -> None:
+    half = load_dataset(builtin_dir, downscale=2, load_images=False)
+    rep = Representation(
+        scene_type="synthetic",
+        mesh=quad(half=0.6),
+        atlas=quadrant_atlas(),
+        mlp=SlimmableMLP(MLPWeights.random(16, seed=1), (16,)),
+        frames=half.frames(),
+    ).save(tmp_path / "rep")
+    out = tmp_path / "r"
+    res = nerfhub("render", "--rep", rep, "--data", builtin_dir, "--score", "--out", out)
+    assert res.returncode == 0, res.stderr
+    assert np.asarray(Image.open(out / "test" / "r_0.png")).shape == (12, 12, 3)
