@@ -42,7 +42,7 @@ def nerfhub(*args: str) -> str:
     return res.stdout
 
 
-def render_score(rep: Path, data: Path, out: Path, width: int) -> dict[str, Any]:
+def render_score(rep: Path, data: Path, out: Path, width: int, every: int) -> dict[str, Any]:
     target = out / f"w{width}"
     if not (target / "scores.json").exists():
         nerfhub(
@@ -54,7 +54,7 @@ def render_score(rep: Path, data: Path, out: Path, width: int) -> dict[str, Any]
             "--split",
             "test",
             "--every",
-            "8",
+            str(every),
             "--width",
             str(width),
             "--score",
@@ -65,7 +65,7 @@ def render_score(rep: Path, data: Path, out: Path, width: int) -> dict[str, Any]
     return scores
 
 
-def smf_table(rep_dir: Path, data: Path, factor: int) -> dict[str, Any]:
+def smf_table(rep_dir: Path, data: Path, factor: int, every: int) -> dict[str, Any]:
     from nerfhub.offline.atlas import truncate_bits
     from nerfhub.offline.dataset import load_dataset
     from nerfhub.offline.metrics import psnr
@@ -75,7 +75,7 @@ def smf_table(rep_dir: Path, data: Path, factor: int) -> dict[str, Any]:
     rep = Representation.load(rep_dir)
     test = load_dataset(data, splits=("test",), downscale=factor).split("test")
     assert test.images is not None
-    picked = range(0, len(test.frames), 8)
+    picked = range(0, len(test.frames), every)
     table: dict[str, Any] = {}
     for w in (16, 64):
         for d in range(1, 5):
@@ -103,18 +103,22 @@ def run_scene(name: str, out_root: Path) -> dict[str, Any]:
         nerfhub("train", str(data), "--out", str(out), "--preset", "default")
     wall = time.perf_counter() - t0
     report = json.loads((out / "train_report.json").read_text())
+    # synthetic: every 8th test view (25 of lego's 200); LLFF's test split is itself the
+    # every-8th holdout, so all of it
+    every = 8 if report["scene_type"] == "synthetic" else 1
     renders = out_root / f"{name}-renders"
     result: dict[str, Any] = {"train_report": report, "bench_wall_s": wall}
     result["model"] = {
-        str(w): render_score(out / "model", data, renders / "model", w)["psnr_db"]
+        str(w): render_score(out / "model", data, renders / "model", w, every)["psnr_db"]
         for w in (16, 32, 48, 64)
     }
     result["model_ssim"] = {
-        str(w): render_score(out / "model", data, renders / "model", w)["ssim"] for w in (16, 64)
+        str(w): render_score(out / "model", data, renders / "model", w, every)["ssim"]
+        for w in (16, 64)
     }
-    base = render_score(out / "baseline", data, renders / "baseline", 16)
+    base = render_score(out / "baseline", data, renders / "baseline", 16, every)
     result["baseline"] = {"16": base["psnr_db"], "ssim": base["ssim"]}
-    result["smf"] = smf_table(out / "model", data, int(report["downscale"]))
+    result["smf"] = smf_table(out / "model", data, int(report["downscale"]), every)
     return result
 
 

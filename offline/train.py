@@ -49,7 +49,8 @@ from nerfhub.offline.texture_train import train_texels
 
 #: A progress sink: ``(stage, done, total, info)``; the CLI draws bars from it.
 Progress = Callable[[str, int, int, dict[str, Any]], None]
-EVAL_EVERY = 8  # issue #3 scores every 8th test view
+EVAL_EVERY = 8  # issue #3 scores every 8th test view of synthetic scenes; LLFF's test
+# split is itself every 8th image, so all of it is scored
 
 
 def downscale_for(ds: SceneDataset, config: TrainConfig) -> int:
@@ -88,6 +89,7 @@ def stage_fingerprints(data_dir: Path, config: TrainConfig) -> dict[str, Any]:
         "surface_alpha": config.surface_alpha,
         "supersample": config.supersample,
         "texels_per_triangle": config.texels_per_triangle,
+        "surface_method": 2,  # bump when the extraction itself changes (cached surfaces)
     }
     texels = {**surface, "texels": asdict(config.texels)}
     out = {
@@ -152,9 +154,9 @@ def _stage_surface(
             return TexelMesh(mesh, int(z["atlas_width"]), int(z["atlas_height"]), int(z["cell"]))
     train = ds.split("train")
     cams = [f.camera for f in train.frames]
-    alpha = config.surface_alpha
-    if ds.scene_type == "synthetic" and train.alpha is not None and train.alpha.min() < 1.0:
-        alpha = choose_surface_alpha(field, cams, list(train.alpha))
+    assert train.alpha is not None
+    masks = list(train.alpha) if train.alpha.min() < 1.0 else None
+    alpha = choose_surface_alpha(field, cams, masks)
     level = field.surface_level(alpha)
     surface = build_surface(
         field.density,
@@ -180,13 +182,22 @@ def _stage_surface(
 SURFACE_ALPHAS = (0.5, 0.35, 0.2, 0.12, 0.07, 0.04)
 
 
-def choose_surface_alpha(
-    field: FieldResult, cameras: list[Any], alphas: list[NDArray[np.float32]], n_views: int = 8
-) -> float:
-    """The iso level whose mesh silhouettes best match the training masks (IoU).
+FULL_COVERAGE = 0.98
 
-    A soft, under-trained density has no single right level; where the dataset has masks
-    (synthetic scenes) we let them decide among a few per-voxel opacities.
+
+def choose_surface_alpha(
+    field: FieldResult,
+    cameras: list[Any],
+    alphas: list[NDArray[np.float32]] | None,
+    n_views: int = 8,
+) -> float:
+    """The iso level (as a per-voxel opacity) of the mesh, chosen on training views.
+
+    A soft, under-trained density has no single right level, so the training images decide
+    among a few: with masks (synthetic scenes), the level whose mesh silhouettes best match
+    them (IoU); without (photographs, where the scene fills every pixel), the highest level
+    whose mesh still covers ``FULL_COVERAGE`` of the pixels (the most opaque surface that
+    leaves no holes), else the one covering the most.
     """
     from nerfhub.offline.raster import rasterize
     from nerfhub.offline.surface import extract_surface
@@ -202,10 +213,12 @@ def choose_surface_alpha(
         inter = union = 0
         for k in picks:
             hit = rasterize(mesh, cameras[k], np.ones((1, 1), bool)).texel >= 0
-            mask = alphas[k] > 0.5
+            mask = alphas[k] > 0.5 if alphas is not None else np.ones_like(hit)
             inter += int((hit & mask).sum())
             union += int((hit | mask).sum())
         iou = inter / max(union, 1)
+        if alphas is None and iou >= FULL_COVERAGE:
+            return a  # SURFACE_ALPHAS run from the most opaque level down
         if iou > best_iou:
             best, best_iou = a, iou
     return best
@@ -414,9 +427,10 @@ def train_scene(
     }
     if "test" in {f.split for f in all_frames}:
         test = load_dataset(data_dir, splits=("test",), downscale=factor)
-        report["eval"] = {"model": evaluate(model, test, texels.widths)}
+        every = EVAL_EVERY if ds.scene_type == "synthetic" else 1
+        report["eval"] = {"model": evaluate(model, test, texels.widths, every)}
         if baseline is not None:
-            report["eval"]["baseline"] = evaluate(baseline, test, baseline.widths)
+            report["eval"]["baseline"] = evaluate(baseline, test, baseline.widths, every)
     timings["eval_s"] = time.perf_counter() - t
     atomic_write_text(report_path, json.dumps(report, indent=1))
     return report
