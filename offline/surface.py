@@ -327,6 +327,38 @@ def face_centroids(mesh: Mesh) -> F64:
 
 
 # -- 5. the whole stage --------------------------------------------------------------------
+#: NDC depth of the backdrop of forward-facing scenes (z' = 0.95 is ~40× the near plane)
+BACKDROP_NDC_Z = 0.95
+
+
+def with_backdrop(vertices: F32, faces: I32, space: SceneSpace, resolution: int) -> tuple[F32, I32]:
+    """Append a far, fronto-parallel grid of triangles spanning the NDC box (forward scenes).
+
+    A photograph has something behind every pixel, but the density of distant background
+    is weak and patchy, so its iso-surface has holes. The backdrop — a plane at NDC depth
+    ``BACKDROP_NDC_Z`` (a plane in world space too: NDC maps planes to planes), triangulated
+    at the grid's resolution — sits behind every extracted surface: the depth test lets it
+    show only through those holes, where texel training paints the distant background.
+    Triangles no training camera sees are culled like every other.
+    """
+    n = max(2, resolution)
+    xs = np.linspace(space.lo[0], space.hi[0], n)
+    ys = np.linspace(space.lo[1], space.hi[1], n)
+    gx, gy = np.meshgrid(xs, ys, indexing="ij")
+    grid = np.stack([gx, gy, np.full_like(gx, BACKDROP_NDC_Z)], -1).reshape(-1, 3)
+    world = space.to_world(grid).astype(np.float32)
+    idx = np.arange(n * n).reshape(n, n)
+    a, b, c, d = idx[:-1, :-1], idx[1:, :-1], idx[1:, 1:], idx[:-1, 1:]
+    quads = np.concatenate(
+        [np.stack([a, b, c], -1).reshape(-1, 3), np.stack([a, c, d], -1).reshape(-1, 3)]
+    )
+    base = vertices.shape[0]
+    return (
+        np.concatenate([vertices, world]).astype(np.float32),
+        np.concatenate([faces, quads + base]).astype(np.int32),
+    )
+
+
 def build_surface(
     density: NDArray[Any],
     space: SceneSpace,
@@ -343,6 +375,8 @@ def build_surface(
             triangles are seen by any training camera.
     """
     vertices, faces = extract_surface(density, space, level)
+    if space.kind == "ndc":
+        vertices, faces = with_backdrop(vertices, faces, space, density.shape[0])
     seen = visible_faces(vertices, faces, cameras, supersample)
     n_seen = int(seen.sum())
     if n_seen == 0:

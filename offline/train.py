@@ -89,7 +89,7 @@ def stage_fingerprints(data_dir: Path, config: TrainConfig) -> dict[str, Any]:
         "surface_alpha": config.surface_alpha,
         "supersample": config.supersample,
         "texels_per_triangle": config.texels_per_triangle,
-        "surface_method": 2,  # bump when the extraction itself changes (cached surfaces)
+        "surface_method": 3,  # bump when the extraction itself changes (cached surfaces)
     }
     texels = {**surface, "texels": asdict(config.texels)}
     out = {

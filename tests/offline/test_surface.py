@@ -338,3 +338,17 @@ def test_two_by_two_cells_map_each_corner_to_its_own_texel() -> None:
     assert (min(texels[0, 1], texels[1, 0]), max(texels[0, 1], texels[1, 0])) in set(
         map(tuple, pairs.tolist())
     )
+
+
+def test_forward_scenes_get_a_far_backdrop_behind_everything() -> None:
+    from nerfhub.offline.surface import BACKDROP_NDC_Z, with_backdrop
+
+    space = SceneSpace.ndc(fx=50.0, fy=50.0, width=64.0, height=48.0)
+    v0 = np.array([[0.0, 0.0, -2.0], [0.1, 0.0, -2.0], [0.0, 0.1, -2.0]], np.float32)
+    f0 = np.array([[0, 1, 2]], np.int32)
+    v, f = with_backdrop(v0, f0, space, 5)
+    assert f.shape == (1 + 2 * 4 * 4, 3)
+    np.testing.assert_array_equal(f[0], f0[0])
+    back = v[3:]
+    np.testing.assert_allclose(space.to_space(back)[:, 2], BACKDROP_NDC_Z, atol=1e-5)
+    assert np.all(back[:, 2] < -2.0)  # behind the scene's geometry
