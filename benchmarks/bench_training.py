@@ -127,7 +127,9 @@ def markdown(results: dict[str, Any], command: str) -> str:
         "# Training results (issue #3)",
         "",
         f"Command: `{command}` (2-core CPU, JAX on CPU). PSNR/SSIM against ground truth on "
-        "every 8th test view, images from `nerfhub render --score`.",
+        "every 8th test view of synthetic scenes and LLFF's whole test split (itself every 8th "
+        "image), images from `nerfhub render --score`. Times are those of the last `nerfhub "
+        "train` invocation; a stage reused from an earlier run shows as reused.",
         "",
         "| scene | figure | target | measured |",
         "|---|---|---|---|",
@@ -160,8 +162,9 @@ def markdown(results: dict[str, Any], command: str) -> str:
                 f"{g64['gain_db']:+.2f} dB |"
             )
         total = t["train_total_s"] / 60
+        reused = " (field reused from an earlier run)" if t.get("field_s", 0) < 1 else ""
         lines.append(
-            f"| {name} | training + baking, model + baseline | ≤ 45 min | {total:.1f} min |"
+            f"| {name} | training + baking, model + baseline | ≤ 45 min | {total:.1f} min{reused} |"
         )
         lines.append(
             f"| {name} | peak memory | ≤ 8 GB | {r['train_report']['peak_memory_gb']:.2f} GB |"
