@@ -183,9 +183,10 @@ def main(argv: list[str] | None = None) -> int:
     results = {n: run_scene(n, args.out) for n in args.scenes if n not in missing}
     command = "python benchmarks/bench_training.py " + " ".join(argv or sys.argv[1:])
     (ROOT / "benchmarks" / "results").mkdir(parents=True, exist_ok=True)
-    (ROOT / "benchmarks" / "results" / "training.json").write_text(
-        json.dumps({"command": command, "results": results}, indent=1) + "\n"
-    )
+    text = json.dumps({"command": command, "results": results}, indent=1) + "\n"
+    # paths relative to the project root, so the committed file names no machine's layout
+    text = text.replace(str(ROOT.parent) + "/", "../").replace(str(ROOT) + "/", "")
+    (ROOT / "benchmarks" / "results" / "training.json").write_text(text)
     md = markdown(results, command)
     (ROOT / "docs" / "results").mkdir(parents=True, exist_ok=True)
     (ROOT / "docs" / "results" / "training.md").write_text(md)
