@@ -7,7 +7,7 @@ on the same geometry, and writes both as representation folders::
     OUT/model/         the slimmable model (widths m·N, SMF MLPs for bits 1..D)
     OUT/baseline/      the baseline
     OUT/train_report.json
-    OUT/work/          checkpoints and stage caches (resume after a crash or Ctrl-C)
+    OUT/work           checkpoints and stage caches (resume after a crash or Ctrl-C)
 
 Every stage is resumable: the field, texel, baseline and SMF loops checkpoint (their
 random choices derive from (seed, step), so a resumed run equals a straight one), and the
