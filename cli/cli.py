@@ -194,6 +194,114 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--restart", action="store_true", help="discard checkpoints in OUT/work")
     train.set_defaults(func=_handler("nerfhub.offline.commands", "cmd_train"))
 
+    # -- build / profile ----------------------------------------------------------------
+    def add_profile_options(p: argparse.ArgumentParser) -> None:
+        p.add_argument(
+            "--store",
+            type=Path,
+            required=True,
+            metavar="STORE",
+            help="the content-addressed store (a folder; created if missing)",
+        )
+        p.add_argument(
+            "--name",
+            required=True,
+            metavar="NAME",
+            help="scene name in the catalog (a-z 0-9 . _ -)",
+        )
+        p.add_argument(
+            "--workers",
+            type=int,
+            default=0,
+            metavar="N",
+            help="parallel width workers (default: one per width, <= CPU count; "
+            "1 = in this process)",
+        )
+        p.add_argument(
+            "--exact",
+            action="store_true",
+            help="also compute every width's exhaustive front (1.386 million "
+            "configurations each, through separability) for comparison",
+        )
+        p.add_argument(
+            "--report",
+            type=Path,
+            default=None,
+            metavar="FILE.json",
+            help="write the profiling report (hypervolumes, variants, baseline, "
+            "smallest variant at baseline quality) here too",
+        )
+        p.add_argument(
+            "--views",
+            type=_positive_int,
+            default=10,
+            help="training views sampled for quality (paper: 10)",
+        )
+        p.add_argument(
+            "--generations",
+            type=_positive_int,
+            default=20,
+            help="NSGA-II generation cap (paper: 20; stops earlier once the indicators settle)",
+        )
+        p.add_argument(
+            "--population", type=_positive_int, default=50, help="NSGA-II population (paper: 50)"
+        )
+
+    build = sub.add_parser(
+        "build",
+        help="the whole offline pipeline: train, bake, fine-tune, profile, store",
+        description=(
+            "Train DATA_DIR (as `nerfhub train`), profile every MLP width with NSGA-II "
+            "(paper §3.3: quality vs the highest-quality render on sampled training views, "
+            "size of PNG textures + Draco geometry + MLP), encode the Pareto variants and "
+            "the baseline into STORE as content-addressed blobs and publish the scene's "
+            "catalog. Work files live in STORE/work/NAME; rerunning after a crash or Ctrl-C "
+            "resumes (training from checkpoints, profiling from its memo)."
+        ),
+        epilog="Settings for --set (SECTION.FIELD=VALUE):\n" + _settings_help(),
+        formatter_class=fmt,
+    )
+    build.add_argument("data_dir", type=Path, metavar="DATA_DIR")
+    add_profile_options(build)
+    build.add_argument(
+        "--preset",
+        default="default",
+        choices=("tiny", "default", "paper"),
+        help="training preset (see `nerfhub train --help`)",
+    )
+    build.add_argument("--seed", type=int, default=None, help="seed of every stage")
+    build.add_argument(
+        "--no-baseline",
+        action="store_true",
+        help="skip the baseline model (the profile then compares against the "
+        "model's narrowest width at the baseline encoding)",
+    )
+    build.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="NAME=VALUE",
+        dest="overrides",
+        help="override one training setting (repeatable)",
+    )
+    build.add_argument(
+        "--restart", action="store_true", help="discard the training checkpoints and train again"
+    )
+    build.set_defaults(func=_handler("nerfhub.offline.store_commands", "cmd_build"))
+
+    profile = sub.add_parser(
+        "profile",
+        help="(re)profile a trained scene of a store and publish its catalog",
+        description=(
+            "Run the quality-size profiling of `nerfhub build` again on the scene's trained "
+            "model (e.g. with --exact, or other NSGA-II settings), re-encode its Pareto "
+            "variants and publish a new catalog generation."
+        ),
+    )
+    add_profile_options(profile)
+    profile.add_argument("--seed", type=int, default=0, help="NSGA-II and view-sampling seed")
+    profile.set_defaults(func=_handler("nerfhub.offline.store_commands", "cmd_profile"))
+
     # -- export -------------------------------------------------------------------------
     export = sub.add_parser(
         "export",

@@ -1,0 +1,143 @@
+"""Memoized variant evaluation: each part of a variant is computed once per knob tuple that
+actually changes it, and kept on disk so that an interrupted profile resumes (paper §3.3).
+
+- texture bytes depend on ``(BD, CF, CS, PNG-CL)`` (the atlas is the same for every width);
+- geometry bytes on ``(QP, QT, Draco-CL)``;
+- MLP bytes on ``(width, BD ≤ D ? BD : 8)`` (the fine-tuned copy, else the sliced master);
+- quality on ``(width, BD, QP, QT)`` only: PNG is lossless and Draco's level does not change
+  the decoded mesh (``tests/offline/test_encode.py`` proves both).
+
+The memo is a diskcache ``Cache`` (SQLite, safe across the parallel width workers), keyed
+by strings; its folder is named after the representation's fingerprint, so a retrained
+model never reads stale figures.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any, TypeVar
+
+from nerfhub.offline.encode import (
+    Knobs,
+    encode_geometry,
+    encode_mlp,
+    encode_textures,
+    variant_mlp,
+)
+from nerfhub.offline.quality import QualityEvaluator, QualityScore
+from nerfhub.offline.representation import Representation
+
+T = TypeVar("T")
+
+#: bump when what a memo entry means changes (encoder settings, quality definition)
+MEMO_VERSION = 1
+
+
+def representation_fingerprint(folder: Path | str) -> str:
+    """sha256 over a representation folder's files (names and bytes), 16 hex digits."""
+    h = hashlib.sha256()
+    for path in sorted(Path(folder).iterdir()):
+        if path.is_file():
+            h.update(path.name.encode())
+            h.update(hashlib.sha256(path.read_bytes()).digest())
+    return h.hexdigest()[:16]
+
+
+class Memo:
+    """A persistent ``key → value`` map (diskcache; values are small ints and dicts)."""
+
+    def __init__(self, folder: Path | str) -> None:
+        import diskcache
+
+        self.folder = Path(folder)
+        self._cache = diskcache.Cache(
+            str(self.folder), size_limit=2**34, eviction_policy="none", timeout=60
+        )
+        self.hits = 0
+        self.misses = 0
+
+    def get_or(self, key: str, compute: Callable[[], T]) -> T:
+        value = self._cache.get(key, default=None, retry=True)
+        if value is not None:
+            self.hits += 1
+            return value
+        self.misses += 1
+        value = compute()
+        self._cache.set(key, value, retry=True)
+        return value
+
+    def close(self) -> None:
+        self._cache.close()
+
+
+class VariantCosts:
+    """Size and quality of variants of one representation, each part memoized.
+
+    ``prefix`` keeps the entries of different models (the model, the baseline) apart in
+    one memo.
+    """
+
+    def __init__(
+        self,
+        rep: Representation,
+        memo: Memo,
+        quality: QualityEvaluator | None = None,
+        *,
+        prefix: str = "model",
+    ) -> None:
+        self.rep = rep
+        self.memo = memo
+        self.quality_evaluator = quality
+        self.prefix = f"v{MEMO_VERSION}/{prefix}"
+        self._mlp: dict[tuple[int, int], int] = {}
+        self.quality_computed = 0
+
+    def texture_bytes(self, bd: int, cf: int, cs: int, level: int) -> int:
+        def compute() -> int:
+            f0, f1 = encode_textures(self.rep.atlas, bd, cf, cs, level)
+            return len(f0) + len(f1)
+
+        return self.memo.get_or(f"{self.prefix}/tex/{bd}/{cf}/{cs}/{level}", compute)
+
+    def geometry_bytes(self, qp: int, qt: int, level: int) -> int:
+        return self.memo.get_or(
+            f"{self.prefix}/geo/{qp}/{qt}/{level}",
+            lambda: len(encode_geometry(self.rep.mesh, qp, qt, level)),
+        )
+
+    def mlp_bytes(self, width: int, bd: int) -> int:
+        key = (width, bd)
+        if key not in self._mlp:
+            weights, tuned = variant_mlp(self.rep, width, bd)
+            self._mlp[key] = len(encode_mlp(weights, width=width, bits=bd, finetuned=tuned))
+        return self._mlp[key]
+
+    def size(self, k: Knobs) -> int:
+        """Total bytes a client downloads for the variant (texture + geometry + MLP)."""
+        return (
+            self.texture_bytes(k.bd, k.cf, k.cs, k.png_cl)
+            + self.geometry_bytes(k.qp, k.qt, k.draco_cl)
+            + self.mlp_bytes(k.width, k.bd)
+        )
+
+    def quality(self, width: int, bd: int, qp: int, qt: int) -> QualityScore:
+        """The variant's quality; only ``(width, BD, QP, QT)`` matter (module docstring)."""
+
+        def compute() -> dict[str, Any]:
+            if self.quality_evaluator is None:
+                raise RuntimeError("this VariantCosts has no quality evaluator")
+            self.quality_computed += 1
+            return self.quality_evaluator.score(width, bd, (qp, qt)).to_json()
+
+        return QualityScore.from_json(
+            self.memo.get_or(f"{self.prefix}/q/{width}/{bd}/{qp}/{qt}", compute)
+        )
+
+
+def memo_folder(profile_dir: Path, model_fp: str, views: list[int]) -> Path:
+    """Where a model's memo lives: one folder per (representation, view sample)."""
+    tag = hashlib.sha256(json.dumps([model_fp, views, MEMO_VERSION]).encode()).hexdigest()[:12]
+    return profile_dir / f"memo-{tag}"

@@ -1,0 +1,457 @@
+"""Profiling a trained scene: one quality–size front per MLP width (paper §3.3).
+
+``profile_scene`` samples the views (§3.3.2), renders the highest-quality references,
+scores the baseline, then runs one NSGA-II search per width — the widths in parallel worker
+processes (MLP-based parallelism, §3.3.1) — and, with ``exact``, the exhaustive front of
+every width for comparison (``offline/search.py`` says why 360 candidates suffice).
+Evaluations go through one memo on disk (``offline/memo.py``) that every worker shares, so
+an interrupted run resumes where it stopped: the seeded searches replay and every
+configuration already evaluated is a lookup.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import time
+from collections.abc import Callable, Sequence
+from concurrent.futures import Future, ProcessPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from nerfhub.errors import InputError
+from nerfhub.offline.camera import Camera
+from nerfhub.offline.encode import Knobs, baseline_knobs
+from nerfhub.offline.memo import Memo, VariantCosts, memo_folder, representation_fingerprint
+from nerfhub.offline.pareto import Indicators, thin_front
+from nerfhub.offline.quality import (
+    DEFAULT_VIEWS,
+    QualityEvaluator,
+    QualityScore,
+    reference_images,
+    sample_views,
+)
+from nerfhub.offline.representation import Representation
+from nerfhub.offline.search import (
+    KNOB_ORDER,
+    Evaluated,
+    SearchConfig,
+    exact_front,
+    geometry_grid,
+    search_width,
+    texture_grid,
+)
+
+#: the most variants a width keeps in the store (issue 4: ≤ 60 per width)
+MAX_VARIANTS = 60
+
+
+@dataclass(frozen=True)
+class ProfileConfig:
+    search: SearchConfig = field(default_factory=SearchConfig)
+    #: training views sampled for quality (paper §3.3.2: 10 suffice)
+    views: int = DEFAULT_VIEWS
+    #: parallel width workers; 0 = one per width, at most the CPU count
+    workers: int = 0
+    #: compute the exhaustive front of every width too
+    exact: bool = False
+    max_variants: int = MAX_VARIANTS
+
+    def __post_init__(self) -> None:
+        if self.views < 1 or self.workers < 0 or self.max_variants < 2:
+            raise InputError("views must be >= 1, workers >= 0 and max_variants >= 2")
+
+
+@dataclass(frozen=True)
+class Point:
+    """One evaluated configuration."""
+
+    knobs: Knobs
+    size_bytes: int
+    score: QualityScore
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "id": self.knobs.id,
+            "width": self.knobs.width,
+            "knobs": self.knobs.as_dict(),
+            "size_bytes": self.size_bytes,
+            **self.score.to_json(),
+        }
+
+    @classmethod
+    def from_json(cls, obj: dict[str, Any]) -> Point:
+        return cls(
+            Knobs.from_dict(int(obj["width"]), obj["knobs"]),
+            int(obj["size_bytes"]),
+            QualityScore.from_json(obj),
+        )
+
+
+@dataclass
+class WidthProfile:
+    width: int
+    evaluated: list[Point]
+    front: list[int]  # indices into ``evaluated``: the stored Pareto variants, size ascending
+    history: list[Indicators]
+    seconds: float
+    hypervolume: float
+    exact: dict[str, Any] | None = None  # {"front": [Point json], "hypervolume", "seconds"}
+
+    @property
+    def variants(self) -> list[Point]:
+        return [self.evaluated[i] for i in self.front]
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "width": self.width,
+            "evaluated": [p.to_json() for p in self.evaluated],
+            "front": self.front,
+            "history": [h.to_json() for h in self.history],
+            "generations": self.history[-1].generation if self.history else 0,
+            "evaluations": len(self.evaluated),
+            "seconds": self.seconds,
+            "hypervolume": self.hypervolume,
+            "exact": self.exact,
+        }
+
+
+@dataclass
+class SceneProfile:
+    views: list[int]
+    baseline: Point
+    widths: dict[int, WidthProfile]
+    seconds: float
+    memo: str
+
+    def smallest_at(self, quality_db: float) -> Point | None:
+        """The smallest stored variant of any width with PSNR ≥ ``quality_db``."""
+        ok = [
+            p for wp in self.widths.values() for p in wp.variants if p.score.psnr_db >= quality_db
+        ]
+        return min(ok, key=lambda p: p.size_bytes) if ok else None
+
+
+# -- the evaluation context (built once per process) ---------------------------------------
+@dataclass(frozen=True)
+class _Spec:
+    model_dir: str
+    baseline_dir: str | None
+    cameras: list[Camera]
+    references: list[np.ndarray]
+    ground_truth: list[np.ndarray] | None
+    memo_dir: str
+
+
+class _Context:
+    def __init__(self, spec: _Spec) -> None:
+        self.spec = spec
+        self.memo = Memo(spec.memo_dir)
+        self.model = Representation.load(spec.model_dir)
+        gb = Path(spec.memo_dir) / "gbuffers"
+        self.costs = VariantCosts(
+            self.model,
+            self.memo,
+            QualityEvaluator(
+                self.model,
+                spec.cameras,
+                spec.references,
+                spec.ground_truth,
+                gbuffer_dir=gb / "model",
+            ),
+        )
+        self.baseline_costs: VariantCosts | None = None
+        if spec.baseline_dir is not None:
+            base = Representation.load(spec.baseline_dir)
+            self.baseline_costs = VariantCosts(
+                base,
+                self.memo,
+                QualityEvaluator(
+                    base,
+                    spec.cameras,
+                    spec.references,
+                    spec.ground_truth,
+                    gbuffer_dir=gb / "baseline",
+                ),
+                prefix="baseline",
+            )
+
+
+_CTX: _Context | None = None
+_QUEUE: Any = None
+
+
+def _init_worker(spec: _Spec, queue: Any) -> None:
+    global _CTX, _QUEUE
+    _CTX, _QUEUE = _Context(spec), queue
+
+
+def _report(msg: tuple[Any, ...]) -> None:
+    if _QUEUE is not None:
+        _QUEUE.put(msg)
+
+
+def _job(task: tuple[Any, ...]) -> Any:
+    """One unit of parallel work, run in a worker (or in-process with one worker)."""
+    assert _CTX is not None
+    kind = task[0]
+    if kind == "textures":  # every texture encoding of one bit depth, into the memo
+        for tkey in texture_grid():
+            if tkey[0] == task[1]:
+                _CTX.costs.texture_bytes(*tkey)
+        _report(("exact-part", 1))
+        return None
+    if kind == "geometry":  # every geometry encoding of one QP
+        for gkey in geometry_grid():
+            if gkey[0] == task[1]:
+                _CTX.costs.geometry_bytes(*gkey)
+        _report(("exact-part", 1))
+        return None
+    if kind == "search":
+        width, ref_size, config = task[1:]
+        res = search_width(
+            width,
+            _CTX.costs,
+            ref_size,
+            config,
+            on_generation=lambda ind: _report(("gen", width, ind.generation)),
+        )
+        return {
+            "evaluated": [
+                Point(k, s, q).to_json()
+                for k, s, q in zip(res.seen.knobs, res.seen.sizes, res.seen.scores, strict=True)
+            ],
+            "history": [h.to_json() for h in res.history],
+            "seconds": res.seconds,
+        }
+    if kind == "exact":
+        ex = exact_front(task[1], _CTX.costs)
+        _report(("exact-part", 1))
+        pts = _points(ex.candidates)
+        return {
+            "front": [pts[i].to_json() for i in ex.front()],
+            "seconds": ex.seconds,
+            "candidates": len(pts),
+        }
+    raise ValueError(f"unknown profiling task {kind!r}")
+
+
+def _points(seen: Evaluated) -> list[Point]:
+    return [Point(k, s, q) for k, s, q in zip(seen.knobs, seen.sizes, seen.scores, strict=True)]
+
+
+# -- the whole scene ------------------------------------------------------------------------
+def load_ground_truth(rep: Representation, cameras_idx: Sequence[int]) -> list[np.ndarray] | None:
+    """The training images of the sampled views at the representation's resolution, when
+    the dataset it was trained from is still where its metadata says."""
+    from nerfhub.offline.dataset import load_dataset
+
+    data = rep.metadata.get("dataset")
+    if not data or not Path(str(data)).exists():
+        return None
+    factor = int(rep.metadata.get("downscale", 1))
+    ds = load_dataset(str(data), splits=("train",), downscale=factor)
+    split = ds.split("train")
+    assert split.images is not None
+    return [np.asarray(split.images[i], np.float32) for i in cameras_idx]
+
+
+ProgressFn = Callable[[str, int, int], None]
+
+
+def profile_scene(
+    model_dir: Path | str,
+    baseline_dir: Path | str | None,
+    work_dir: Path | str,
+    config: ProfileConfig = ProfileConfig(),
+    *,
+    progress: ProgressFn | None = None,
+    log: Callable[[str], None] = print,
+) -> SceneProfile:
+    """Profile every width of a trained model (and score its baseline).
+
+    ``progress(what, done, total)`` is called as generations and exact parts complete.
+    """
+    t0 = time.perf_counter()
+    model = Representation.load(model_dir)
+    frames = model.frames_of("train")
+    views = sample_views([f.camera for f in frames], config.views, config.search.seed)
+    cameras = [frames[i].camera for i in views]
+    refs = reference_images(model, cameras)
+    gt = load_ground_truth(model, views)
+    fps = [representation_fingerprint(model_dir)]
+    if baseline_dir is not None:
+        fps.append(representation_fingerprint(baseline_dir))
+    memo_dir = memo_folder(Path(work_dir), "+".join(fps), views)
+    spec = _Spec(
+        str(model_dir),
+        None if baseline_dir is None else str(baseline_dir),
+        cameras,
+        refs,
+        gt,
+        str(memo_dir),
+    )
+    ctx = _Context(spec)
+    try:
+        return _profile(ctx, spec, views, model, config, progress, log, t0)
+    finally:
+        ctx.memo.close()
+
+
+def _profile(
+    ctx: _Context,
+    spec: _Spec,
+    views: list[int],
+    model: Representation,
+    config: ProfileConfig,
+    progress: ProgressFn | None,
+    log: Callable[[str], None],
+    t0: float,
+) -> SceneProfile:
+    widths = model.widths
+
+    # the baseline (paper §5: MobileNeRF's width 16, lossless PNG, Draco 14/14)
+    if ctx.baseline_costs is not None:
+        bc = ctx.baseline_costs
+        bk = baseline_knobs(bc.rep.widths[0])
+    else:  # no baseline trained: the model's narrowest width with the baseline encoding
+        bc = ctx.costs
+        bk = baseline_knobs(widths[0])
+    baseline = Point(bk, bc.size(bk), bc.quality(bk.width, bk.bd, bk.qp, bk.qt))
+    log(
+        f"baseline: {baseline.size_bytes / 1e6:.2f} MB, {baseline.score.psnr_db:.2f} dB vs "
+        f"the reference"
+    )
+
+    n_workers = config.workers or min(len(widths), multiprocessing.cpu_count())
+    tasks: list[tuple[Any, ...]] = [
+        ("search", w, float(baseline.size_bytes), config.search) for w in reversed(widths)
+    ]
+    exact_tasks: list[tuple[Any, ...]] = []
+    if config.exact:
+        exact_tasks = [("textures", bd) for bd in range(1, 9)] + [
+            ("geometry", qp) for qp in range(6, 15)
+        ]
+    results, exact_results = _run(
+        spec,
+        ctx,
+        tasks,
+        exact_tasks,
+        [("exact", w) for w in widths] if config.exact else [],
+        n_workers,
+        config.search.max_generations,
+        progress,
+    )
+
+    out: dict[int, WidthProfile] = {}
+    for w in widths:
+        r = results[w]
+        evaluated = [Point.from_json(p) for p in r["evaluated"]]
+        pts = np.array([[p.size_bytes, p.score.psnr_db] for p in evaluated], np.float64)
+        from nerfhub.offline.pareto import front_indices, hypervolume
+
+        front = [int(i) for i in front_indices(pts)]
+        keep = thin_front(pts[front], config.max_variants)
+        stored = [front[int(i)] for i in keep]
+        hv = hypervolume(pts[front], baseline.size_bytes)
+        exact = None
+        if w in exact_results:
+            e = exact_results[w]
+            epts = np.array([[p["size_bytes"], p["psnr_db"]] for p in e["front"]], np.float64)
+            exact = {**e, "hypervolume": hypervolume(epts, baseline.size_bytes)}
+        out[w] = WidthProfile(
+            w, evaluated, stored, [_indicators(h) for h in r["history"]], r["seconds"], hv, exact
+        )
+    return SceneProfile(views, baseline, out, time.perf_counter() - t0, spec.memo_dir)
+
+
+def _indicators(obj: dict[str, Any]) -> Indicators:
+    return Indicators(**obj)
+
+
+def _run(
+    spec: _Spec,
+    ctx: _Context,
+    searches: list[tuple[Any, ...]],
+    exact_parts: list[tuple[Any, ...]],
+    exact_fronts: list[tuple[Any, ...]],
+    n_workers: int,
+    max_gen: int,
+    progress: ProgressFn | None,
+) -> tuple[dict[int, Any], dict[int, Any]]:
+    """Run the searches (and the exact work: parts first, then the per-width fronts)."""
+    global _CTX, _QUEUE
+    prog = progress or (lambda *a: None)
+    total_gen = max_gen * len(searches)
+    n_exact = len(exact_parts) + len(exact_fronts)
+    gens: dict[int, int] = {}
+    exact_done = 0
+
+    def handle(msg: tuple[Any, ...]) -> None:
+        nonlocal exact_done
+        if msg[0] == "gen":
+            gens[msg[1]] = msg[2]
+            prog("generations", sum(gens.values()), total_gen)
+        else:
+            exact_done += 1
+            prog("exact", exact_done, n_exact)
+
+    results: dict[int, Any] = {}
+    exact: dict[int, Any] = {}
+    if n_workers <= 1:
+        _CTX = ctx
+
+        class _Direct:
+            def put(self, msg: tuple[Any, ...]) -> None:
+                handle(msg)
+
+        _QUEUE = _Direct()
+        try:
+            for t in searches:
+                results[t[1]] = _job(t)
+            for t in exact_parts:
+                _job(t)
+            for t in exact_fronts:
+                exact[t[1]] = _job(t)
+        finally:
+            _CTX, _QUEUE = None, None
+        return results, exact
+
+    mp = multiprocessing.get_context("spawn")
+    with mp.Manager() as manager:
+        queue = manager.Queue()
+        with ProcessPoolExecutor(
+            n_workers, mp_context=mp, initializer=_init_worker, initargs=(spec, queue)
+        ) as pool:
+            futs: dict[Future[Any], tuple[Any, ...]] = {
+                pool.submit(_job, t): t for t in searches + exact_parts
+            }
+            pending_fronts = list(exact_fronts)
+            parts_left = len(exact_parts)
+            while futs:
+                done = [f for f in futs if f.done()]
+                while not queue.empty():
+                    handle(queue.get())
+                for f in done:
+                    t = futs.pop(f)
+                    value = f.result()
+                    if t[0] == "search":
+                        results[t[1]] = value
+                    elif t[0] == "exact":
+                        exact[t[1]] = value
+                    else:
+                        parts_left -= 1
+                if parts_left == 0 and pending_fronts:  # encodes memoized: fronts are cheap
+                    for t in pending_fronts:
+                        futs[pool.submit(_job, t)] = t
+                    pending_fronts = []
+                if not done:
+                    time.sleep(0.05)
+            while not queue.empty():
+                handle(queue.get())
+    return results, exact
+
+
+__all__ = ["KNOB_ORDER", "ProfileConfig", "SceneProfile", "WidthProfile", "profile_scene"]

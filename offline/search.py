@@ -1,0 +1,272 @@
+"""The quality–size search of one MLP width: NSGA-II with early stopping, and the exact front.
+
+Paper §3.2.2 (Eq. 6-8: minimize size, maximize quality over the knobs of Table 1) and §3.3
+(NSGA-II, population 50, ≤ 20 generations, early stopping on the convergence indicators).
+Kept apart as pymoo does: the problem (objectives only, ``KnobProblem``), the algorithm
+(``nsga2``), the termination (``SettledTermination``), joined by one seeded ``minimize``.
+
+The exact front (``exact_front``) needs no search: size is a sum of parts that each depend
+on their own knobs, and quality only on ``(width, BD, QP, QT)``. For fixed ``(BD, QP, QT)``
+every configuration has the same quality, so only the smallest one can be Pareto-optimal:
+the smallest texture over ``(CF, CS, PNG-CL)`` plus the smallest geometry over Draco-CL.
+The front over all 1.386 million configurations of a width is therefore the front of
+8 × 9 × 5 = 360 candidates, built from 4,400 texture and 315 geometry encodes shared by
+every width.
+"""
+
+from __future__ import annotations
+
+import itertools
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from nerfhub.errors import InputError
+from nerfhub.offline.encode import KNOB_RANGES, Knobs
+from nerfhub.offline.memo import VariantCosts
+from nerfhub.offline.pareto import Indicators, as_points, front_indices, hypervolume, indicators
+from nerfhub.offline.quality import QualityScore
+
+#: the order of the decision variables (Table 1 without the width, which is fixed per run)
+KNOB_ORDER = ("bd", "cf", "cs", "png_cl", "qp", "qt", "draco_cl")
+
+
+@dataclass(frozen=True)
+class SearchConfig:
+    """NSGA-II settings (paper §3.3.2)."""
+
+    #: population size ("following common practice, we set the population size to 50")
+    pop_size: int = 50
+    #: generation cap ("we find 20 to be a sufficient number of generations")
+    max_generations: int = 20
+    #: stop once every indicator has stayed within ``rtol`` for this many generations
+    patience: int = 3
+    rtol: float = 1e-3
+    #: DBSCAN neighbourhood (MB / dB) of the cluster-count indicator
+    dbscan_eps: float = 1.0
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.pop_size < 4 or self.max_generations < 1 or self.patience < 1:
+            raise InputError("NSGA-II needs pop_size >= 4, max_generations >= 1, patience >= 1")
+        if not (0 <= self.rtol < 1) or self.dbscan_eps <= 0:
+            raise InputError("rtol must be in [0, 1) and dbscan_eps > 0")
+
+
+@dataclass
+class Evaluated:
+    """Every configuration evaluated so far, in evaluation order."""
+
+    knobs: list[Knobs] = field(default_factory=list)
+    sizes: list[int] = field(default_factory=list)
+    scores: list[QualityScore] = field(default_factory=list)
+
+    def add(self, k: Knobs, size: int, score: QualityScore) -> None:
+        self.knobs.append(k)
+        self.sizes.append(size)
+        self.scores.append(score)
+
+    def points(self) -> NDArray[np.float64]:
+        return as_points(self.sizes, [s.psnr_db for s in self.scores])
+
+    def __len__(self) -> int:
+        return len(self.knobs)
+
+
+def evaluate_batch(
+    width: int, rows: NDArray[np.int64], costs: VariantCosts, seen: Evaluated
+) -> NDArray[np.float64]:
+    """Objectives ``(size, −PSNR)`` of knob rows, evaluated in ``(QP, QT)`` order so that
+    each mesh is rasterized once per batch (``QualityEvaluator`` caches pass 1)."""
+    out = np.zeros((len(rows), 2))
+    qi, ti = KNOB_ORDER.index("qp"), KNOB_ORDER.index("qt")
+    for i in np.lexsort((rows[:, ti], rows[:, qi])):
+        k = Knobs(width, *(int(v) for v in rows[i]))
+        size = costs.size(k)
+        score = costs.quality(width, k.bd, k.qp, k.qt)
+        seen.add(k, size, score)
+        out[i] = (size, -score.psnr_db)
+    return out
+
+
+def _problem_class() -> type:
+    from pymoo.core.problem import Problem
+
+    class KnobProblem(Problem):
+        """Seven integer knobs of one width → (size in bytes, −PSNR in dB)."""
+
+        def __init__(self, width: int, costs: VariantCosts, seen: Evaluated) -> None:
+            lo = [KNOB_RANGES[k][0] for k in KNOB_ORDER]
+            hi = [KNOB_RANGES[k][1] for k in KNOB_ORDER]
+            super().__init__(n_var=len(KNOB_ORDER), n_obj=2, xl=lo, xu=hi, vtype=int)
+            self.width, self.costs, self.seen = width, costs, seen
+
+        def _evaluate(self, x: Any, out: dict[str, Any], *args: Any, **kwargs: Any) -> None:
+            rows = np.rint(np.asarray(x, np.float64)).astype(np.int64)
+            out["F"] = evaluate_batch(self.width, rows, self.costs, self.seen)
+
+    return KnobProblem
+
+
+def nsga2(pop_size: int) -> Any:
+    """NSGA-II for integer knobs (FACTS: pymoo 0.6 with rounding repair)."""
+    from pymoo.algorithms.moo.nsga2 import NSGA2
+    from pymoo.operators.crossover.sbx import SBX
+    from pymoo.operators.mutation.pm import PM
+    from pymoo.operators.repair.rounding import RoundingRepair
+    from pymoo.operators.sampling.rnd import IntegerRandomSampling
+
+    return NSGA2(
+        pop_size=pop_size,
+        sampling=IntegerRandomSampling(),
+        crossover=SBX(prob=0.9, eta=15, vtype=float, repair=RoundingRepair()),
+        mutation=PM(eta=20, vtype=float, repair=RoundingRepair()),
+        eliminate_duplicates=True,
+    )
+
+
+def _termination_class() -> type:
+    from pymoo.core.termination import Termination
+
+    class SettledTermination(Termination):
+        """Stop at ``max_generations``, or earlier once the paper's indicators (§3.3.2:
+        hypervolume, max/min quality and size, DBSCAN clusters) have all settled."""
+
+        def __init__(
+            self,
+            seen: Evaluated,
+            ref_size: float,
+            config: SearchConfig,
+            on_generation: Callable[[Indicators], None] | None = None,
+        ) -> None:
+            super().__init__()
+            self.seen, self.ref_size, self.config = seen, ref_size, config
+            self.history: list[Indicators] = []
+            self.on_generation = on_generation
+
+        def _update(self, algorithm: Any) -> float:
+            gen = int(algorithm.n_iter)
+            ind = indicators(
+                self.seen.points(), self.ref_size, generation=gen, eps=self.config.dbscan_eps
+            )
+            self.history.append(ind)
+            if self.on_generation is not None:
+                self.on_generation(ind)
+            if gen >= self.config.max_generations:
+                return 1.0
+            p = self.config.patience
+            h = self.history
+            if len(h) > p and all(
+                h[-1 - i].settled_against(h[-2 - i], self.config.rtol) for i in range(p)
+            ):
+                return 1.0
+            return gen / self.config.max_generations
+
+    return SettledTermination
+
+
+@dataclass
+class SearchResult:
+    width: int
+    seen: Evaluated
+    history: list[Indicators]
+    seconds: float
+
+    @property
+    def generations(self) -> int:
+        return self.history[-1].generation if self.history else 0
+
+    def front(self) -> list[int]:
+        """Indices into ``seen`` of its non-dominated configurations, by size ascending."""
+        return [int(i) for i in front_indices(self.seen.points())]
+
+    def hypervolume(self, ref_size: float) -> float:
+        pts = self.seen.points()
+        return hypervolume(pts[front_indices(pts)], ref_size)
+
+
+def search_width(
+    width: int,
+    costs: VariantCosts,
+    ref_size: float,
+    config: SearchConfig,
+    on_generation: Callable[[Indicators], None] | None = None,
+) -> SearchResult:
+    """NSGA-II over the knobs of one width (paper §3.3); deterministic for a seed."""
+    from pymoo.optimize import minimize
+
+    t0 = time.perf_counter()
+    seen = Evaluated()
+    problem = _problem_class()(width, costs, seen)
+    termination = _termination_class()(seen, ref_size, config, on_generation)
+    minimize(
+        problem,
+        nsga2(config.pop_size),
+        termination,
+        seed=config.seed,
+        verbose=False,
+        copy_termination=False,  # the termination reads `seen`, shared with the problem
+    )
+    return SearchResult(width, seen, list(termination.history), time.perf_counter() - t0)
+
+
+# -- the exact front ----------------------------------------------------------------------
+def texture_grid() -> list[tuple[int, int, int, int]]:
+    """Every (BD, CF, CS, PNG-CL): 8 · 11 · 5 · 10 = 4,400 texture encodings."""
+    r = KNOB_RANGES
+    return [
+        (bd, cf, cs, cl)
+        for bd, cf, cs, cl in itertools.product(
+            *(range(r[k][0], r[k][1] + 1) for k in ("bd", "cf", "cs", "png_cl"))
+        )
+    ]
+
+
+def geometry_grid() -> list[tuple[int, int, int]]:
+    """Every (QP, QT, Draco-CL): 9 · 5 · 7 = 315 geometry encodings."""
+    r = KNOB_RANGES
+    return [
+        (qp, qt, cl)
+        for qp, qt, cl in itertools.product(
+            *(range(r[k][0], r[k][1] + 1) for k in ("qp", "qt", "draco_cl"))
+        )
+    ]
+
+
+@dataclass
+class ExactFront:
+    width: int
+    candidates: Evaluated  # the 360 smallest-per-quality-key configurations
+    seconds: float
+
+    def front(self) -> list[int]:
+        return [int(i) for i in front_indices(self.candidates.points())]
+
+    def hypervolume(self, ref_size: float) -> float:
+        pts = self.candidates.points()
+        return hypervolume(pts[front_indices(pts)], ref_size)
+
+
+def exact_front(width: int, costs: VariantCosts) -> ExactFront:
+    """The exhaustive front of one width through separability (module docstring)."""
+    t0 = time.perf_counter()
+    best_tex: dict[int, tuple[int, tuple[int, int, int, int]]] = {}
+    for tkey in texture_grid():
+        size = costs.texture_bytes(*tkey)
+        if tkey[0] not in best_tex or size < best_tex[tkey[0]][0]:
+            best_tex[tkey[0]] = (size, tkey)
+    best_geo: dict[tuple[int, int], tuple[int, tuple[int, int, int]]] = {}
+    for gkey in geometry_grid():
+        size = costs.geometry_bytes(*gkey)
+        if gkey[:2] not in best_geo or size < best_geo[gkey[:2]][0]:
+            best_geo[gkey[:2]] = (size, gkey)
+    cands = Evaluated()
+    for (qp, qt), (_, geo) in sorted(best_geo.items()):
+        for bd, (_, tex) in sorted(best_tex.items()):
+            k = Knobs(width, bd, tex[1], tex[2], tex[3], qp, qt, geo[2])
+            cands.add(k, costs.size(k), costs.quality(width, bd, qp, qt))
+    return ExactFront(width, cands, time.perf_counter() - t0)

@@ -1,0 +1,119 @@
+"""Handlers of ``nerfhub build`` and ``nerfhub profile`` (the store side of the pipeline)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from dataclasses import replace
+from typing import Any
+
+from nerfhub.errors import InputError
+from nerfhub.offline.build import profile_stored, scene_work
+from nerfhub.offline.commands import _stage_bars
+from nerfhub.offline.profile import ProfileConfig
+from nerfhub.offline.progress import progress_bar
+from nerfhub.offline.search import SearchConfig
+
+
+def _profile_config(args: argparse.Namespace, seed: int) -> ProfileConfig:
+    if args.workers < 0:
+        raise InputError(f"--workers must be >= 0, got {args.workers}")
+    search = SearchConfig(pop_size=args.population, max_generations=args.generations, seed=seed)
+    return ProfileConfig(search=search, views=args.views, workers=args.workers, exact=args.exact)
+
+
+def _bars() -> Any:
+    bars: dict[str, Any] = {}
+
+    def on_progress(what: str, done: int, total: int) -> None:
+        bar = bars.get(what)
+        if bar is None:
+            bar = bars[what] = progress_bar(total, f"profiling: {what}", "step")
+        bar.total = total
+        bar.update(done - bar.n)
+
+    def close() -> None:
+        for bar in bars.values():
+            bar.close()
+
+    return on_progress, close
+
+
+def _summary(report: dict[str, Any]) -> str:
+    b = report["baseline"]
+    lines = [f"baseline: {b['size_bytes'] / 1e6:.3f} MB, {b['psnr_db']:.2f} dB vs reference"]
+    for w, r in report["widths"].items():
+        ex = r["exact_hypervolume"]
+        ratio = f", {r['hypervolume_ratio']:.4f} of exact" if ex else ""
+        small = r["smallest_at_baseline_quality"]
+        at = (
+            f"; smallest at baseline quality {small['size_bytes'] / 1e6:.3f} MB "
+            f"(-{100 * small['reduction']:.1f} %)"
+            if small
+            else "; none at baseline quality"
+        )
+        lines.append(
+            f"width {w:>2}: {r['variants']} variants, {r['evaluations']} evaluated in "
+            f"{r['generations']} generations, {r['seconds']:.0f} s{ratio}{at}"
+        )
+    s = report["smallest_at_baseline_quality"]
+    if s:
+        lines.append(
+            f"smallest at baseline quality: {s['variant']} {s['size_bytes'] / 1e6:.3f} "
+            f"MB ({100 * s['reduction']:.1f} % smaller than the baseline)"
+        )
+    lines.append(
+        f"catalog {report['catalog']['name']} generation "
+        f"{report['catalog']['generation']} ({report['catalog']['sha256'][:12]})"
+    )
+    lines.append(f"plots: {report['plots']['fronts']}, {report['plots']['indicators']}")
+    return "\n".join(lines)
+
+
+def cmd_profile(args: argparse.Namespace) -> int:
+    config = _profile_config(args, args.seed)
+    on_progress, close = _bars()
+    try:
+        report = profile_stored(
+            args.store, args.name, config, report_path=args.report, progress=on_progress
+        )
+    finally:
+        close()
+    print(_summary(report))
+    return 0
+
+
+def cmd_build(args: argparse.Namespace) -> int:
+    from nerfhub.offline.presets import parse_override, preset
+    from nerfhub.offline.train import format_report, train_scene
+
+    config = preset(args.preset)
+    for assignment in args.overrides:
+        config = parse_override(config, assignment)
+    if args.seed is not None:
+        config = replace(config, seed=args.seed)
+    if args.no_baseline:
+        config = replace(config, baseline=False)
+    pconfig = _profile_config(args, config.seed)
+    work = scene_work(args.store, args.name)
+    report = train_scene(
+        args.data_dir, work / "train", config, restart=args.restart, progress=_stage_bars()
+    )
+    print(format_report(report))
+    on_progress, close = _bars()
+    try:
+        prof = profile_stored(
+            args.store,
+            args.name,
+            pconfig,
+            report_path=args.report,
+            progress=on_progress,
+            provenance={"preset": config.preset, "dataset": str(args.data_dir)},
+        )
+    finally:
+        close()
+    print(_summary(prof))
+    if args.report is not None:
+        full = dict(prof, training=report)
+        args.report.write_text(json.dumps(full, indent=1))
+    return 0

@@ -1,0 +1,202 @@
+"""Profiling a small trained scene end to end: quality evaluation, NSGA-II vs the exact front,
+the memo (resume), the stored catalog and the CLI (paper §3.3, issue 4)."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from nerfhub.cache.catalog import Catalogs
+from nerfhub.cache.schema import catalog_blobs
+from nerfhub.cache.store import BlobStore
+from nerfhub.cli import main
+from nerfhub.offline.build import profile_stored, scene_work
+from nerfhub.offline.encode import Knobs, decode_geometry, decode_mlp, decode_png
+from nerfhub.offline.pareto import dominated_pairs
+from nerfhub.offline.profile import ProfileConfig, profile_scene
+from nerfhub.offline.quality import QualityEvaluator, reference_images, sample_views
+from nerfhub.offline.render import SceneRenderer
+from nerfhub.offline.representation import Representation
+from nerfhub.offline.search import SearchConfig
+from nerfhub.offline.train import train_scene
+from tests.offline.training_fixtures import small_config, small_scene
+
+pytestmark = pytest.mark.slow
+
+#: small enough for CI, large enough that the search has something to find
+SMALL = ProfileConfig(search=SearchConfig(), views=3, workers=1)  # the paper's NSGA-II
+
+
+@pytest.fixture(scope="module")
+def store(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    data = small_scene(tmp_path_factory.mktemp("data"))
+    root = tmp_path_factory.mktemp("store")
+    train_scene(data, scene_work(root, "small") / "train", small_config(), log=lambda _: None)
+    return root
+
+
+@pytest.fixture(scope="module")
+def model(store: Path) -> Representation:
+    return Representation.load(scene_work(store, "small") / "train" / "model")
+
+
+@pytest.fixture(scope="module")
+def published(store: Path) -> dict:
+    return profile_stored(store, "small", replace(SMALL, exact=True), log=lambda _: None)
+
+
+def test_quality_evaluator_renders_what_the_reference_renderer_renders(
+    model: Representation, tmp_path: Path
+) -> None:
+    cams = [f.camera for f in model.frames_of("train")][:2]
+    refs = reference_images(model, cams)
+    ev = QualityEvaluator(model, cams, refs, gbuffer_dir=tmp_path)
+    for width, bits in ((model.widths[0], 3), (model.widths[-1], 8)):
+        want = SceneRenderer.for_variant(model, width=width, bits=bits).render(cams[0]).rgb
+        np.testing.assert_array_equal(ev.images(width, bits, None)[0], want)
+    # the reference itself scores the documented PSNR ceiling
+    assert ev.score(model.widths[-1], 8, None).psnr_db == 100.0
+    # pass 1 is rasterized once per mesh and shared through the disk cache
+    assert ev.rasterizations == 1
+    again = QualityEvaluator(model, cams, refs, gbuffer_dir=tmp_path)
+    np.testing.assert_array_equal(
+        again.images(model.widths[0], 3, None)[0], ev.images(model.widths[0], 3, None)[0]
+    )
+    assert again.rasterizations == 0
+
+
+def test_lossy_geometry_lowers_quality(model: Representation) -> None:
+    cams = [f.camera for f in model.frames_of("train")][:2]
+    ev = QualityEvaluator(model, cams, reference_images(model, cams))
+    w = model.widths[-1]
+    fine, coarse = ev.score(w, 8, (14, 14)), ev.score(w, 8, (6, 10))
+    assert fine.psnr_db > coarse.psnr_db
+
+
+def test_sample_views_is_seeded_and_distinct(model: Representation) -> None:
+    cams = [f.camera for f in model.frames_of("train")]
+    a = sample_views(cams, 5, seed=1)
+    assert a == sample_views(cams, 5, seed=1)
+    assert len(set(a)) == 5
+    assert a == sorted(a)
+    assert sample_views(cams, 100) == list(range(len(cams)))
+
+
+def test_nsga2_reaches_the_exact_hypervolume(published: dict) -> None:
+    compared = 0
+    for w, r in published["widths"].items():
+        assert 1 <= r["variants"] <= 60
+        assert r["generations"] <= SMALL.search.max_generations
+        assert r["hypervolume"] <= r["exact_hypervolume"] * (1 + 1e-9), w
+        # (on this toy scene the widest MLP alone outweighs the baseline: no hypervolume)
+        if r["exact_hypervolume"] > 0:
+            assert r["hypervolume_ratio"] >= 0.95, (w, r["hypervolume_ratio"])
+            compared += 1
+    assert compared >= 2
+
+
+def test_catalog_lists_only_pareto_variants_with_their_blobs(store: Path, published: dict) -> None:
+    entry = Catalogs(BlobStore(store)).get("small")
+    assert entry.sha256 == published["catalog"]["sha256"]
+    doc = entry.document
+    blobs = BlobStore(store)
+    for sha in catalog_blobs(doc):
+        blobs.verify(sha)
+    for w, variants in doc["variants"].items():
+        pts = np.array([[v["size_bytes"], v["psnr_db"]] for v in variants], np.float64)
+        assert dominated_pairs(pts) == [], w
+        assert [v["size_bytes"] for v in variants] == sorted(v["size_bytes"] for v in variants)
+        for v in variants:
+            assert v["size_bytes"] == sum(b["size"] for b in v["blobs"].values())
+    assert doc["baseline"]["id"] == "baseline"
+    assert doc["baseline"]["knobs"]["bd"] == 8
+    # the blobs decode to the variant's parts
+    v = doc["variants"][str(doc["widths"][0])][0]
+    k = Knobs.from_dict(v["width"], v["knobs"])
+    assert decode_mlp(blobs.read(v["blobs"]["mlp"]["sha256"])).width == k.width
+    mesh = decode_geometry(blobs.read(v["blobs"]["geometry"]["sha256"]))
+    model = Representation.load(scene_work(store, "small") / "train" / "model")
+    assert mesh.n_faces == model.mesh.n_faces
+    feat0 = decode_png(blobs.read(v["blobs"]["feat0"]["sha256"]))
+    assert feat0.shape == model.atlas.feat0.shape
+    assert len(doc["cameras"]) == len(model.frames)
+
+
+def test_report_has_the_issue_fields(store: Path, published: dict) -> None:
+    for r in published["widths"].values():
+        assert {
+            "hypervolume",
+            "exact_hypervolume",
+            "variants",
+            "evaluations",
+            "generations",
+            "seconds",
+        } <= set(r)
+    assert {"psnr_db", "size_bytes"} <= set(published["baseline"])
+    s = published["smallest_at_baseline_quality"]
+    assert s is None or {"variant", "width", "size_bytes"} <= set(s)
+    prof = scene_work(store, "small") / "profile"
+    assert (
+        json.loads((prof / "report.json").read_text())["widths"].keys()
+        == published["widths"].keys()
+    )
+    for name in ("fronts.png", "indicators.png"):
+        assert (prof / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_interrupted_profile_resumes_from_its_memo(store: Path, tmp_path: Path) -> None:
+    work = scene_work(store, "small") / "train"
+    cfg = replace(SMALL, search=replace(SMALL.search, max_generations=4, seed=7))
+    calls = 0
+
+    def interrupt(what: str, done: int, total: int) -> None:
+        nonlocal calls
+        calls += 1
+        if calls == 3:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        profile_scene(
+            work / "model", work / "baseline", tmp_path, cfg, progress=interrupt, log=lambda _: None
+        )
+    resumed = profile_scene(work / "model", work / "baseline", tmp_path, cfg, log=lambda _: None)
+    straight = profile_scene(
+        work / "model", work / "baseline", tmp_path / "fresh", cfg, log=lambda _: None
+    )
+    for w in straight.widths:
+        a, b = resumed.widths[w], straight.widths[w]
+        assert [p.to_json() for p in a.evaluated] == [p.to_json() for p in b.evaluated]
+        assert a.front == b.front
+
+
+def test_cli_profile_of_an_unknown_scene_exits_2(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    assert main(["profile", "--store", str(tmp_path), "--name", "nope"]) == 2
+    assert "no trained model" in capsys.readouterr().err
+
+
+def test_cli_rejects_a_bad_scene_name(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["profile", "--store", str(tmp_path), "--name", "../up"]) == 2
+    assert "name" in capsys.readouterr().err
+
+
+def test_parallel_width_workers_give_the_in_process_result(store: Path, tmp_path: Path) -> None:
+    work = scene_work(store, "small") / "train"
+    cfg = replace(SMALL, search=replace(SMALL.search, max_generations=2, seed=3))
+    one = profile_scene(work / "model", work / "baseline", tmp_path / "a", cfg, log=lambda _: None)
+    two = profile_scene(
+        work / "model",
+        work / "baseline",
+        tmp_path / "b",
+        replace(cfg, workers=2),
+        log=lambda _: None,
+    )
+    for w in one.widths:
+        assert [p.to_json() for p in one.widths[w].evaluated] == [
+            p.to_json() for p in two.widths[w].evaluated
+        ]
