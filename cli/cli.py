@@ -135,7 +135,27 @@ def build_parser() -> argparse.ArgumentParser:
             "against ground truth."
         ),
     )
-    render.add_argument("--rep", type=Path, required=True, metavar="DIR", help="representation")
+    render.add_argument(
+        "--rep",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="a representation folder (or use --store/--name/--variant)",
+    )
+    render.add_argument(
+        "--store",
+        type=Path,
+        default=None,
+        metavar="STORE",
+        help="render a stored variant, decoded from the store's blobs",
+    )
+    render.add_argument("--name", default=None, metavar="NAME", help="scene name in --store")
+    render.add_argument(
+        "--variant",
+        default="best",
+        metavar="ID|baseline|best",
+        help="which stored variant (default: best quality)",
+    )
     render.add_argument("--out", type=Path, required=True, metavar="DIR")
     render.add_argument(
         "--data",

@@ -43,6 +43,7 @@ def profile_report(profile: SceneProfile, catalog: dict[str, Any] | None = None)
             "seconds": wp.seconds,
             "exact_seconds": wp.exact["seconds"] if wp.exact else None,
             "exact_front_size": len(wp.exact["front"]) if wp.exact else None,
+            "exact_front": wp.exact["front"] if wp.exact else None,
             "smallest_at_baseline_quality": None
             if small is None
             else {

@@ -145,7 +145,21 @@ def cmd_render(args: argparse.Namespace) -> int:
 
     if args.score and args.data is None:
         raise InputError("--score needs --data DATA_DIR (the ground-truth images)")
-    rep = Representation.load(args.rep)
+    source: str
+    if args.rep is not None:
+        if args.store is not None:
+            raise InputError("give either --rep DIR or --store STORE --name NAME, not both")
+        rep = Representation.load(args.rep)
+        source = str(args.rep)
+    else:
+        from nerfhub.offline.stored import load_variant
+
+        if args.store is None or args.name is None:
+            raise InputError("give --rep DIR, or --store STORE --name NAME [--variant ID]")
+        rep, record = load_variant(args.store, args.name, args.variant)
+        source = f"{args.store}:{args.name}:{record['id']}"
+        if args.bits == 8:  # a stored variant is already at its bit depth
+            args.bits = int(record["knobs"]["bd"])
     targets = None
     if args.data is not None:
         factor = _matching_downscale(args.data, rep.frames, args.split)
@@ -169,7 +183,7 @@ def cmd_render(args: argparse.Namespace) -> int:
             images.append(rgb)
             bar.update(1)
         manifest: dict[str, object] = {
-            "representation": str(args.rep),
+            "representation": source,
             "width": width,
             "bits": args.bits,
             "split": args.split,

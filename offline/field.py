@@ -62,6 +62,13 @@ class FieldConfig:
     occupancy_every: int = 100
     seed: int = 0
     checkpoint_every: int = 200
+    #: steps of the binarized phase after the fine one (MobileNeRF's stage 2, our way): the
+    #: opacity of every sample is thresholded with a straight-through estimator, so the field
+    #: must explain the images with hard surfaces — the ones the mesh will have — and its
+    #: colour grid learns the colour *at* the surface that seeds the texels (0 = off)
+    binary_steps: int = 0
+    #: the per-voxel opacity the binarized phase thresholds at (and the mesh's iso level)
+    binary_alpha: float = 0.5
 
     def validate(self) -> FieldConfig:
         if not 8 <= self.coarse_resolution <= self.resolution <= 1024:
@@ -69,8 +76,10 @@ class FieldConfig:
         for name in ("batch_rays", "checkpoint_every", "occupancy_every"):
             if getattr(self, name) < 1:
                 raise InputError(f"field.{name} must be >= 1")
-        if self.coarse_steps < 0 or self.fine_steps < 0:
+        if self.coarse_steps < 0 or self.fine_steps < 0 or self.binary_steps < 0:
             raise InputError("field step counts must be >= 0")
+        if not 0.0 < self.binary_alpha < 1.0:
+            raise InputError(f"field.binary_alpha must be in (0, 1), got {self.binary_alpha}")
         if not 0 < self.step_voxels <= 4 or self.lr <= 0:
             raise InputError("field.step_voxels must be in (0, 4] and field.lr > 0")
         return self
@@ -175,30 +184,62 @@ def _trilinear(grid: Any, pts: Any, res: int) -> Any:
     return out
 
 
+def composite(
+    sigma_delta: Any, rgb: Any, ray: Any, start: Any, n_rays: int, hard: float = 0.0
+) -> Any:
+    """Volume rendering of flat samples sorted by ray over a white background.
+
+    ``sigma_delta`` (M,) optical depth of each sample, ``rgb`` (M, 3), ``ray`` (M,) the ray
+    slot, ``start`` (M,) 1 at each ray's first sample; returns (n_rays, 3). Transmittance is
+    a segmented exclusive scan. ``hard`` > 0 binarizes every sample's opacity at that
+    threshold with a straight-through estimator (forward 0 or 1, backward the identity):
+    MobileNeRF's binarized training, a ray then shows the colour of its first opaque sample.
+    """
+    import jax
+    import jax.numpy as jnp
+
+    soft = 1.0 - jnp.exp(-sigma_delta)
+    if hard > 0.0:
+        alpha = soft + jax.lax.stop_gradient((soft > hard).astype(soft.dtype) - soft)
+
+        def product(a: Any, b: Any) -> Any:  # segmented inclusive product of (1 - alpha)
+            return jnp.where(b[1] > 0, b[0], a[0] * b[0]), jnp.maximum(a[1], b[1])
+
+        inclusive, _ = jax.lax.associative_scan(product, (1.0 - alpha, start))
+        trans = jnp.where(start > 0, 1.0, jnp.roll(inclusive, 1))  # exclusive product
+        w = alpha * trans
+    else:
+
+        def total(a: Any, b: Any) -> Any:  # segmented inclusive sum of optical depth
+            return b[0] + (1.0 - b[1]) * a[0], jnp.maximum(a[1], b[1])
+
+        inclusive, _ = jax.lax.associative_scan(total, (sigma_delta, start))
+        w = soft * jnp.exp(-(inclusive - sigma_delta))
+    colour = jax.ops.segment_sum(w[:, None] * rgb, ray, num_segments=n_rays)
+    acc = jax.ops.segment_sum(w, ray, num_segments=n_rays)
+    return colour + (1.0 - acc)[:, None]
+
+
 @functools.lru_cache(maxsize=8)
-def _make_step(res: int, shift: float, tv_weight: float) -> Callable[..., Any]:
+def _make_step(res: int, shift: float, tv_weight: float, hard: float = 0.0) -> Callable[..., Any]:
     """The jitted Adam step for one grid size (cached: a resumed or repeated run in the same
     process does not recompile). The learning rate is an argument, so the optimizer state
-    holds no schedule and checkpoints stay plain arrays."""
+    holds no schedule and checkpoints stay plain arrays.
+
+    ``hard``: the binarization threshold of ``composite`` (0 = continuous opacity)."""
     import jax
     import jax.numpy as jnp
     import optax
 
     def render(params: Any, pts: Any, delta: Any, ray: Any, start: Any, n_rays: int) -> Any:
-        """Flat samples sorted by ray: segmented exclusive cumsum gives transmittance."""
+        """The continuous render, and the binarized one when ``hard`` (else None)."""
         raw = _trilinear(params["grid"], pts, res)
         sigma_delta = jax.nn.softplus(raw[:, 0] + shift) * delta
         rgb = jax.nn.sigmoid(raw[:, 1:])
-
-        def combine(a: Any, b: Any) -> Any:
-            return b[0] + (1.0 - b[1]) * a[0], jnp.maximum(a[1], b[1])
-
-        inclusive, _ = jax.lax.associative_scan(combine, (sigma_delta, start))
-        trans = jnp.exp(-(inclusive - sigma_delta))
-        w = (1.0 - jnp.exp(-sigma_delta)) * trans
-        colour = jax.ops.segment_sum(w[:, None] * rgb, ray, num_segments=n_rays)
-        acc = jax.ops.segment_sum(w, ray, num_segments=n_rays)
-        return colour + (1.0 - acc)[:, None]
+        soft = composite(sigma_delta, rgb, ray, start, n_rays)
+        if hard <= 0.0:
+            return soft, None
+        return soft, composite(sigma_delta, rgb, ray, start, n_rays, hard)
 
     def tv(grid: Any) -> Any:
         d = grid[:, 0].reshape(res, res, res)
@@ -210,10 +251,23 @@ def _make_step(res: int, shift: float, tv_weight: float) -> Callable[..., Any]:
 
     def loss_fn(params: Any, batch: dict[str, Any]) -> Any:
         n_rays = batch["target"].shape[0]
-        rgb = render(params, batch["pts"], batch["delta"], batch["ray"], batch["start"], n_rays)
-        err = ((rgb - batch["target"]) ** 2).mean(-1) * batch["ray_mask"]
-        mse = err.sum() / jnp.maximum(batch["ray_mask"].sum(), 1.0)
-        return mse + tv_weight * tv(params["grid"]), mse
+        soft, binary = render(
+            params, batch["pts"], batch["delta"], batch["ray"], batch["start"], n_rays
+        )
+
+        def mse_of(rgb: Any) -> Any:
+            err = ((rgb - batch["target"]) ** 2).mean(-1) * batch["ray_mask"]
+            return err.sum() / jnp.maximum(batch["ray_mask"].sum(), 1.0)
+
+        mse = mse_of(soft)
+        if binary is None:
+            return mse + tv_weight * tv(params["grid"]), mse
+        # binarized phase: the hard render's loss, plus the continuous one that keeps the
+        # density's gradients alive where the straight-through estimator saturates (an
+        # opaque sample's soft opacity is ~1 and passes almost no gradient); the reported
+        # loss is the hard render's, what the mesh will show
+        hard_mse = mse_of(binary)
+        return hard_mse + mse + tv_weight * tv(params["grid"]), hard_mse
 
     adam = optax.scale_by_adam()
 
@@ -368,11 +422,15 @@ def train_field(
     rays = RaySet.build(space, cameras, images)
     if not np.any(rays.t1 > rays.t0):
         raise InputError("no training ray crosses the scene bounds: check the poses and bounds")
+    # the sample opacity equal to a per-voxel opacity of binary_alpha (samples are
+    # step_voxels apart): the threshold of the binarized phase
+    hard = 1.0 - (1.0 - config.binary_alpha) ** config.step_voxels
     phases = [
-        (config.coarse_resolution, config.coarse_steps),
-        (config.resolution, config.fine_steps),
+        (config.coarse_resolution, config.coarse_steps, 0.0),
+        (config.resolution, config.fine_steps, 0.0),
+        (config.resolution, config.binary_steps, hard),
     ]
-    total = config.coarse_steps + config.fine_steps
+    total = config.coarse_steps + config.fine_steps + config.binary_steps
     extent = float(max(h - lo for lo, h in zip(space.lo, space.hi, strict=True)))
 
     saved = checkpointer.load() if checkpointer is not None else None
@@ -386,7 +444,7 @@ def train_field(
         grid_np, occ, opt_leaves, history = st["grid"], st["occ"], st["opt"], list(st["history"])
 
     first = 0
-    for res, steps in phases:
+    for res, steps, hard_alpha in phases:
         last = first + steps
         if done >= last:  # finished before the checkpoint we resumed from
             first = last
@@ -403,7 +461,7 @@ def train_field(
         opt_state = optax.scale_by_adam().init(params)
         if opt_leaves is not None:
             opt_state = restore_like(opt_state, opt_leaves)
-        train_step = _make_step(res, config.density_shift, config.tv_weight)
+        train_step = _make_step(res, config.density_shift, config.tv_weight, hard_alpha)
         hull = None if alphas is None else _hull_at(space, res, cameras, alphas)
         if occ is None:
             occ = _occupancy(grid_np, res, config, hull)

@@ -7,6 +7,7 @@ import json
 from dataclasses import replace
 from typing import Any
 
+from nerfhub.atomic import atomic_write_text
 from nerfhub.errors import InputError
 from nerfhub.offline.build import profile_stored, scene_work
 from nerfhub.offline.commands import _stage_bars
@@ -114,6 +115,5 @@ def cmd_build(args: argparse.Namespace) -> int:
         close()
     print(_summary(prof))
     if args.report is not None:
-        full = dict(prof, training=report)
-        args.report.write_text(json.dumps(full, indent=1))
+        atomic_write_text(args.report, json.dumps(dict(prof, training=report), indent=1))
     return 0

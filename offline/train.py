@@ -156,7 +156,10 @@ def _stage_surface(
     cams = [f.camera for f in train.frames]
     assert train.alpha is not None
     masks = list(train.alpha) if train.alpha.min() < 1.0 else None
-    alpha = choose_surface_alpha(field, cams, masks)
+    if config.field.binary_steps > 0:  # the field was trained with hard surfaces at this level
+        alpha = config.field.binary_alpha
+    else:
+        alpha = choose_surface_alpha(field, cams, masks)
     level = field.surface_level(alpha)
     surface = build_surface(
         field.density,

@@ -12,7 +12,7 @@ from nerfhub.errors import InputError
 from nerfhub.offline.camera import look_at
 from nerfhub.offline.checkpoint import Checkpointer, TrainingDiverged
 from nerfhub.offline.dataset import SceneDataset, load_dataset
-from nerfhub.offline.field import RaySet, pack_samples, train_field, visual_hull
+from nerfhub.offline.field import RaySet, composite, pack_samples, train_field, visual_hull
 from nerfhub.offline.space import SceneSpace
 from tests.offline.training_fixtures import small_config, small_scene
 
@@ -112,3 +112,49 @@ def test_cameras_that_see_nothing_of_the_bounds_are_rejected(scene: SceneDataset
     far = replace(away, c2w=look_at(np.array([0.0, 0.0, 50.0]), np.array([0.0, 0.0, 100.0])))
     with pytest.raises(InputError, match="no training ray"):
         train_field(SceneSpace.box(), [far], images[:1], small_config().field)
+
+
+def test_binarized_compositing_shows_the_first_opaque_sample() -> None:
+    import jax
+    import jax.numpy as jnp
+
+    # ray 0: samples of opacity 0.1, 0.6, 0.9; ray 1: 0.2, 0.25 (never opaque)
+    alpha = np.array([0.1, 0.6, 0.9, 0.2, 0.25], np.float32)
+    sd = jnp.asarray(-np.log1p(-alpha))
+    rgb = jnp.asarray(np.eye(3, dtype=np.float32)[[0, 1, 2, 0, 1]])
+    ray = jnp.asarray([0, 0, 0, 1, 1])
+    start = jnp.asarray([1.0, 0, 0, 1, 0])
+    out = np.asarray(composite(sd, rgb, ray, start, 2, hard=0.5))
+    np.testing.assert_allclose(out[0], [0.0, 1.0, 0.0], atol=1e-6)  # the 0.6 sample alone
+    np.testing.assert_allclose(out[1], [1.0, 1.0, 1.0], atol=1e-6)  # white background
+    soft = np.asarray(composite(sd, rgb, ray, start, 2))
+    assert 0.0 < soft[0, 0] < 1.0  # continuous: a blend
+    # straight-through: the binarized forward still passes gradients to the opacities
+    g = jax.grad(lambda s: composite(s, rgb, ray, start, 2, hard=0.5)[0, 1])(sd)
+    assert np.all(np.isfinite(np.asarray(g)))
+    assert np.abs(np.asarray(g)[:2]).sum() > 0
+
+
+def test_binarized_phase_trains_after_the_continuous_ones(scene: SceneDataset) -> None:
+    cams, images, alphas = inputs(scene)
+    cfg = replace(small_config().field, binary_steps=60)
+    losses: list[float] = []
+    train_field(
+        SceneSpace.box(),
+        cams,
+        images,
+        cfg,
+        alphas=alphas,
+        progress=lambda i, n, info: losses.append(info["loss"]),
+    )
+    assert len(losses) == cfg.coarse_steps + cfg.fine_steps + 60
+    assert all(np.isfinite(x) for x in losses)
+    # switching to hard opacity costs at first (the soft field's colours at its first
+    # opaque samples are not the surface's yet), then the binarized loss falls
+    binary = np.asarray(losses[cfg.coarse_steps + cfg.fine_steps :])
+    assert binary[-5:].mean() < 0.5 * binary[:5].mean()
+
+
+def test_binary_alpha_must_be_an_opacity() -> None:
+    with pytest.raises(InputError, match="binary_alpha"):
+        replace(small_config().field, binary_alpha=1.0).validate()
