@@ -1,6 +1,6 @@
 # The two commands of the README's quick start are `make demo` and `make test`; each sets
 # up what it needs by itself (scripts/setup.sh is idempotent and quick when nothing changed).
-.PHONY: setup demo test lint typecheck unit bench bench-renderer bench-training clean
+.PHONY: setup demo test lint typecheck unit bench bench-renderer bench-training bench-profile bench-negotiation clean
 
 VENV := .venv/bin
 
@@ -32,7 +32,13 @@ bench-renderer: setup
 bench-training: setup
 	$(VENV)/python benchmarks/bench_training.py
 
-bench: bench-renderer bench-training
+bench-profile: setup
+	$(VENV)/python benchmarks/bench_profile.py --runs benchmarks/runs
+
+bench-negotiation: setup
+	$(VENV)/python benchmarks/bench_negotiation.py
+
+bench: bench-renderer bench-training bench-profile bench-negotiation
 
 clean:
 	rm -rf .venv client/node_modules .pytest_cache .mypy_cache .ruff_cache
