@@ -322,6 +322,12 @@ def build_parser() -> argparse.ArgumentParser:
     profile.add_argument("--seed", type=int, default=0, help="NSGA-II and view-sampling seed")
     profile.set_defaults(func=_handler("nerfhub.offline.store_commands", "cmd_profile"))
 
+    # -- serve --------------------------------------------------------------------------
+    from nerfhub.server.commands import add_serve_parser
+
+    add_serve_parser(sub)
+    sub.choices["serve"].set_defaults(func=_handler("nerfhub.server.commands", "cmd_serve"))
+
     # -- export -------------------------------------------------------------------------
     export = sub.add_parser(
         "export",

@@ -1,0 +1,143 @@
+"""``GET|HEAD /assets/{sha256}``: immutable blobs with strict RFC 9110 semantics.
+
+The decision (status, ranges, validators) is ``conditional.evaluate``'s, a pure function;
+this module only does the I/O: the body goes out with ``loop.sendfile`` straight from the
+store's (or the edge cache's) file — zero-copy where the transport allows it — and
+``multipart/byteranges`` bodies interleave the part headers with sendfile'd slices.
+"""
+
+from __future__ import annotations
+
+import asyncio
+from typing import IO
+
+from aiohttp import web
+
+from nerfhub.server.conditional import etag_for, evaluate, parse_repr_digest_value
+from nerfhub.server.metrics import Metrics
+from nerfhub.server.origin import BlobFile, Source
+from nerfhub.server.ranges import (
+    make_boundary,
+    multipart_content_type,
+    multipart_length,
+    multipart_parts,
+    multipart_trailer,
+)
+
+#: headers a browser script may read from a blob response (FACTS: CORS exposes nothing
+#: beyond the safelisted ones unless told)
+EXPOSE = "Content-Range, Content-Length, ETag, Repr-Digest, Accept-Ranges"
+
+_MAGIC = (
+    (b"\x89PNG\r\n\x1a\n", "image/png"),
+    (b"DRACO", "application/vnd.google.draco"),
+    (b"{", "application/json"),
+)
+
+
+def sniff_media_type(head: bytes) -> str:
+    """The media type of a blob from its first bytes (blobs carry no metadata)."""
+    for magic, media in _MAGIC:
+        if head.startswith(magic):
+            return media
+    return "application/octet-stream"
+
+
+def cors(headers: dict[str, str]) -> dict[str, str]:
+    headers["Access-Control-Allow-Origin"] = "*"
+    headers["Access-Control-Expose-Headers"] = EXPOSE
+    return headers
+
+
+async def _send(
+    request: web.Request, resp: web.StreamResponse, fobj: IO[bytes], offset: int, count: int
+) -> None:
+    """``count`` bytes of ``fobj`` from ``offset``: sendfile, else chunked reads off-loop."""
+    if count <= 0:
+        return
+    loop = asyncio.get_running_loop()
+    transport = request.transport
+    if transport is None or transport.is_closing():
+        raise ConnectionResetError("client went away")
+    try:
+        await loop.sendfile(transport, fobj, offset, count)
+        return
+    except NotImplementedError:  # e.g. TLS transports
+        pass
+    pos, end = offset, offset + count
+    while pos < end:
+        chunk = await loop.run_in_executor(None, _pread, fobj, pos, min(1 << 18, end - pos))
+        if not chunk:
+            raise ConnectionResetError("blob shorter than its size")
+        await resp.write(chunk)
+        pos += len(chunk)
+
+
+def _pread(fobj: IO[bytes], pos: int, n: int) -> bytes:
+    fobj.seek(pos)
+    return fobj.read(n)
+
+
+def _open(path: object) -> IO[bytes]:
+    return open(path, "rb")  # type: ignore[call-overload,no-any-return]
+
+
+async def serve_blob(request: web.Request, blob: BlobFile, metrics: Metrics) -> web.StreamResponse:
+    """Answer ``request`` for ``blob`` (complete and verified, on local disk)."""
+    decision = evaluate(request.method, etag_for(blob.sha256), request.headers, blob.size)
+    headers = cors(dict(decision.headers))
+    status = decision.status
+    metrics.inc("nerfhub_requests_total", route="assets", status=str(status))
+    if status in (304, 412, 416):
+        if status == 416:
+            headers["Content-Type"] = "application/json"
+            body = b'{"error": {"status": 416, "message": "range not satisfiable"}}'
+            return web.Response(status=416, body=body, headers=headers)
+        if status == 412:
+            headers["Content-Type"] = "application/json"
+            body = b'{"error": {"status": 412, "message": "precondition failed"}}'
+            return web.Response(status=412, body=body, headers=headers)
+        return web.Response(status=304, headers=headers)
+
+    loop = asyncio.get_running_loop()
+    fobj = await loop.run_in_executor(None, _open, blob.path)
+    try:
+        head = await loop.run_in_executor(None, _pread, fobj, 0, 8)
+        media = sniff_media_type(head)
+        headers["Repr-Digest"] = parse_repr_digest_value(blob.sha256)
+        resp = web.StreamResponse(status=status, headers=headers)
+        if status == 206 and decision.multipart:
+            boundary = make_boundary()
+            resp.content_type = multipart_content_type(boundary)
+            resp.content_length = multipart_length(decision.ranges, blob.size, media, boundary)
+            await resp.prepare(request)
+            if request.method != "HEAD":
+                for part_head, (start, end) in multipart_parts(
+                    decision.ranges, blob.size, media, boundary
+                ):
+                    await resp.write(part_head)
+                    await _send(request, resp, fobj, start, end - start + 1)
+                await resp.write(multipart_trailer(boundary))
+            sent = resp.content_length or 0
+        else:
+            start, end = decision.ranges[0] if status == 206 else (0, blob.size - 1)
+            count = end - start + 1 if blob.size else 0
+            resp.content_type = media
+            resp.content_length = count
+            await resp.prepare(request)
+            if request.method != "HEAD":
+                await _send(request, resp, fobj, start, count)
+            sent = count if request.method != "HEAD" else 0
+        await resp.write_eof()
+        metrics.inc("nerfhub_response_bytes_total", sent, route="assets")
+        return resp
+    finally:
+        fobj.close()  # closing a read-only descriptor does not block; never leak it on cancel
+
+
+async def handle_asset(request: web.Request) -> web.StreamResponse:
+    from nerfhub.server.app import METRICS, SOURCE
+
+    source: Source = request.app[SOURCE]
+    blob = await source.blob(request.match_info["sha256"])
+    return await serve_blob(request, blob, request.app[METRICS])

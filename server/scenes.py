@@ -1,0 +1,157 @@
+"""``GET /scenes`` and ``GET /scenes/{name}``: the scene list and the negotiated manifest.
+
+The manifest (DESIGN §4) is small JSON pointing at immutable blob URLs: the chosen
+variant, why it was chosen, its predicted quality / size / fps / latency, and its assets
+with sha256 and sizes. It is the only negotiated response, so it carries ``Vary`` naming
+exactly the request headers negotiation consulted, a short ``max-age`` (the LUT it
+depends on evolves), and a strong ETag of its bytes for revalidation.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from typing import Any
+
+from aiohttp import web
+
+from nerfhub.errors import InputError
+from nerfhub.server.conditional import parse_entity_tags
+from nerfhub.server.context import ACCEPT_CH, Context, parse_context
+from nerfhub.server.negotiate import Decision, negotiate
+from nerfhub.server.origin import SceneCatalog
+
+#: the query parameters ``GET /scenes/{name}`` understands
+QUERY = ("device", "qtol", "fps", "variant")
+MAX_QUERY_VALUE = 128
+
+
+def check_query(query: Any) -> None:
+    for key in query:
+        if key not in QUERY:
+            raise InputError(
+                f"unknown query parameter {key[:40]!r} (GET /scenes/NAME takes {', '.join(QUERY)})"
+            )
+        if len(query.getall(key)) > 1:
+            raise InputError(f"query parameter {key!r} given more than once")
+        if len(query[key]) > MAX_QUERY_VALUE:
+            raise InputError(f"query parameter {key!r} is longer than {MAX_QUERY_VALUE}")
+
+
+def manifest(cat: SceneCatalog, decision: Decision, ctx: Context) -> dict[str, Any]:
+    doc = cat.prepared.document
+    v = decision.variant
+    return {
+        "scene": doc["name"],
+        "type": doc["scene"]["type"],
+        "resolution": doc["scene"]["resolution"],
+        "catalog": {"sha256": cat.sha256, "generation": cat.generation},
+        "variant": {
+            "id": v["id"],
+            "width": v["width"],
+            "knobs": v["knobs"],
+            "psnr_db": v["psnr_db"],
+            "psnr_gt_db": v["psnr_gt_db"],
+            "ssim": v["ssim"],
+            "size_bytes": v["size_bytes"],
+        },
+        "baseline": {
+            "id": "baseline",
+            "psnr_db": doc["baseline"]["psnr_db"],
+            "size_bytes": doc["baseline"]["size_bytes"],
+        },
+        "decision": {
+            "rule": decision.rule,
+            "reasons": list(decision.reasons),
+            "critical_width": decision.critical_width,
+            "predicted_fps": decision.predicted_fps,
+            "predicted_psnr_db": decision.predicted_psnr_db,
+            "predicted_latency_s": decision.predicted_latency_s,
+            "meets_quality": decision.meets_quality,
+            "meets_fps": decision.meets_fps,
+            "benchmark_wanted": decision.benchmark_wanted,
+        },
+        "context": {
+            "device_class": ctx.device_class,
+            "quality_tolerance_db": ctx.tolerance_db,
+            "fps_target": ctx.fps_target,
+            "save_data": ctx.save_data,
+            "downlink_mbps": ctx.downlink_mbps,
+            "rtt_ms": ctx.rtt_ms,
+        },
+        "assets": {
+            role: {
+                "url": f"/assets/{b['sha256']}",
+                "sha256": b["sha256"],
+                "size": b["size"],
+                "media_type": b["media_type"],
+            }
+            for role, b in sorted(v["blobs"].items())
+        },
+    }
+
+
+async def handle_scene_list(request: web.Request) -> web.Response:
+    from nerfhub.server.app import SOURCE
+
+    if request.query:
+        raise InputError("GET /scenes takes no query parameters")
+    source = request.app[SOURCE]
+    out = []
+    for name in await source.scene_names():
+        try:
+            cat = await source.catalog(name)
+        except InputError:
+            continue
+        doc = cat.prepared.document
+        out.append(
+            {
+                "name": name,
+                "type": doc["scene"]["type"],
+                "widths": doc["widths"],
+                "url": f"/scenes/{name}",
+                "viewer": f"/?scene={name}",
+                "generation": cat.generation,
+            }
+        )
+    body = json.dumps({"scenes": out}).encode()
+    return web.Response(
+        body=body,
+        content_type="application/json",
+        headers={"Cache-Control": "public, max-age=10", "Access-Control-Allow-Origin": "*"},
+    )
+
+
+async def handle_scene(request: web.Request) -> web.Response:
+    from nerfhub.server.app import METRICS, SETTINGS, SOURCE
+
+    check_query(request.query)
+    ctx = parse_context(request.headers, request.query)
+    source = request.app[SOURCE]
+    cat = await source.catalog(request.match_info["name"])
+    lut = await source.lut(ctx.device_class)
+    decision = negotiate(cat.prepared, lut, ctx, pinned=request.query.get("variant"))
+    metrics = request.app[METRICS]
+    metrics.inc("nerfhub_negotiations_total", width=str(decision.width), rule=decision.rule)
+    body = json.dumps(manifest(cat, decision, ctx), separators=(",", ":")).encode()
+    etag = f'"{hashlib.sha256(body).hexdigest()[:32]}"'
+    vary = ctx.vary_headers()
+    headers = {
+        "ETag": etag,
+        "Cache-Control": f"public, max-age={request.app[SETTINGS].manifest_max_age_s}",
+        "Accept-CH": ACCEPT_CH,
+        "Access-Control-Allow-Origin": "*",
+        "Access-Control-Expose-Headers": "ETag",
+    }
+    if vary:
+        headers["Vary"] = ", ".join(vary)
+    inm = request.headers.get("If-None-Match")
+    if inm is not None:
+        tags = parse_entity_tags(inm)
+        if tags == "*" or (
+            isinstance(tags, tuple) and any(t.opaque == etag.strip('"') for t in tags)
+        ):
+            metrics.inc("nerfhub_requests_total", route="scene", status="304")
+            return web.Response(status=304, headers=headers)
+    metrics.inc("nerfhub_requests_total", route="scene", status="200")
+    return web.Response(body=body, content_type="application/json", headers=headers)

@@ -1,0 +1,277 @@
+"""The origin server over a real loopback connection: scenes, manifests, assets (the whole
+RFC 9110 table), the LUT endpoint, admin auth, health and metrics, bad input."""
+
+from __future__ import annotations
+
+import asyncio
+import email
+import json
+import time
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from nerfhub.cache.catalog import Catalogs
+from nerfhub.cache.store import BlobStore
+from nerfhub.errors import InputError
+from nerfhub.server.settings import Settings
+from tests.server.conftest import TOKEN
+from tests.server.test_conditional import CASES, Case
+
+
+# -- scenes and manifests -------------------------------------------------------------------
+async def test_scene_list(client: Any) -> None:
+    resp = await client.get("/scenes")
+    assert resp.status == 200
+    body = await resp.json()
+    assert [s["name"] for s in body["scenes"]] == ["demo"]
+    assert body["scenes"][0]["url"] == "/scenes/demo"
+
+
+async def test_manifest_points_at_the_variant_blobs(client: Any, store: Path) -> None:
+    resp = await client.get("/scenes/demo", headers={"NeRF-FPS-Target": "30"})
+    assert resp.status == 200
+    m = await resp.json()
+    doc = Catalogs(BlobStore(store)).get("demo").document
+    ids = {v["id"] for vs in doc["variants"].values() for v in vs}
+    assert m["variant"]["id"] in ids
+    assert set(m["assets"]) == {"geometry", "feat0", "feat1", "mlp"}
+    for a in m["assets"].values():
+        assert a["url"] == f"/assets/{a['sha256']}"
+        blob = await client.get(a["url"])
+        assert blob.status == 200
+        assert len(await blob.read()) == a["size"]
+    assert m["decision"]["benchmark_wanted"] is True  # no LUT for an unknown device
+    assert "NeRF-FPS-Target" in resp.headers["Vary"]
+    assert resp.headers["Accept-CH"].startswith("Save-Data")
+    assert resp.headers["Cache-Control"].startswith("public, max-age=")
+
+
+async def test_manifest_revalidates_with_its_etag(client: Any) -> None:
+    first = await client.get("/scenes/demo")
+    again = await client.get("/scenes/demo", headers={"If-None-Match": first.headers["ETag"]})
+    assert again.status == 304
+    assert again.headers["ETag"] == first.headers["ETag"]
+
+
+async def test_pinned_variant_and_baseline(client: Any) -> None:
+    m = await (await client.get("/scenes/demo?variant=baseline")).json()
+    assert m["variant"]["id"] == "baseline"
+    assert m["decision"]["rule"] == "pinned"
+    missing = await client.get("/scenes/demo?variant=w16-bd1-cf0-cs0-pl0-qp6-qt10-dl0")
+    assert missing.status == 404
+    assert "baseline" in (await missing.json())["error"]["message"]
+
+
+@pytest.mark.parametrize(
+    ("url", "headers", "status", "words"),
+    [
+        ("/scenes/nope", {}, 404, "nope"),
+        ("/scenes/UPPER", {}, 400, "name"),
+        ("/scenes/demo?fps=-3", {}, 400, "fps"),
+        ("/scenes/demo?colour=red", {}, 400, "colour"),
+        ("/scenes/demo", {"NeRF-Quality-Tolerance": "lots"}, 400, "Tolerance"),
+        ("/scenes/demo", {"NeRF-Device-Class": "x" * 300}, 400, "Device"),
+        ("/scenes?x=1", {}, 400, "query"),
+        ("/assets/" + "g" * 64, {}, 400, "sha256"),
+        ("/assets/" + "0" * 64, {}, 404, "not in the store"),
+        ("/assets/..%2F..%2Fetc%2Fpasswd", {}, 400, ""),
+        ("/nowhere", {}, 404, ""),
+    ],
+)
+async def test_bad_requests_get_a_json_4xx(
+    client: Any, url: str, headers: dict[str, str], status: int, words: str
+) -> None:
+    resp = await client.get(url, headers=headers)
+    assert resp.status == status, await resp.text()
+    body = await resp.json()
+    assert body["error"]["status"] == status
+    assert words.lower() in body["error"]["message"].lower()
+
+
+# -- assets: every row of the RFC 9110 table --------------------------------------------
+def _parse_multipart(content_type: str, body: bytes) -> list[tuple[str, bytes]]:
+    msg = email.message_from_bytes(b"Content-Type: " + content_type.encode() + b"\r\n\r\n" + body)
+    return [(p["Content-Range"], p.get_payload(decode=True)) for p in msg.get_payload()]
+
+
+#: the table's GET and HEAD rows (other methods are not routed: 405, tested below)
+SERVED = [c for c in CASES if c.method in ("GET", "HEAD")]
+
+
+@pytest.mark.parametrize("case", SERVED, ids=[c.name for c in SERVED])
+async def test_assets_follow_rfc9110(client: Any, case: Case) -> None:
+    sha = case.etag.strip('"')
+    resp = await client.request(case.method, f"/assets/{sha}", headers=case.headers)
+    assert resp.status == case.status, case.name
+    for key, value in case.response_headers.items():
+        assert resp.headers.get(key) == value, (case.name, key)
+    body = await resp.read()
+    if case.method == "HEAD" or case.status in (304, 412, 416):
+        if case.method == "HEAD":
+            assert body == b""
+        return
+    assert resp.headers["Access-Control-Allow-Origin"] == "*"
+    assert "Content-Range" in resp.headers["Access-Control-Expose-Headers"]
+    assert resp.headers["Repr-Digest"].startswith("sha-256=:")
+    if case.status == 200:
+        assert body == case.blob
+    elif case.multipart:
+        parts = _parse_multipart(resp.headers["Content-Type"], body)
+        assert [p[1] for p in parts] == [case.blob[a : b + 1] for a, b in case.ranges]
+        assert int(resp.headers["Content-Length"]) == len(body)
+    else:
+        ((a, b),) = case.ranges
+        assert body == case.blob[a : b + 1]
+
+
+async def test_other_methods_on_assets_are_405(client: Any) -> None:
+    resp = await client.post(f"/assets/{CASES[0].etag.strip(chr(34))}", data=b"x")
+    assert resp.status == 405
+    assert "GET" in resp.headers["Allow"]
+    assert (await resp.json())["error"]["status"] == 405
+
+
+async def test_head_matches_get_headers(client: Any) -> None:
+    sha = CASES[0].etag.strip('"')
+    get = await client.get(f"/assets/{sha}")
+    head = await client.head(f"/assets/{sha}")
+    for key in ("ETag", "Content-Length", "Content-Type", "Cache-Control", "Repr-Digest"):
+        assert head.headers[key] == get.headers[key]
+
+
+async def test_cors_preflight(client: Any) -> None:
+    resp = await client.options(
+        "/scenes/demo",
+        headers={
+            "Origin": "http://example.org",
+            "Access-Control-Request-Method": "GET",
+            "Access-Control-Request-Headers": "nerf-device-class",
+        },
+    )
+    assert resp.status == 204
+    assert "NeRF-Device-Class" in resp.headers["Access-Control-Allow-Headers"]
+
+
+# -- the LUT endpoint -------------------------------------------------------------------------
+REPORT = {
+    "scene_type": "synthetic",
+    "fps": {"16": 60.0, "32": 40.0},
+    "duration_s": 20.0,
+    "canvas": [800, 800],
+    "user_agent": "test",
+}
+
+
+async def test_lut_report_changes_the_critical_width(client: Any) -> None:
+    before = await (await client.get("/scenes/demo?device=phone-a")).json()
+    assert before["decision"]["benchmark_wanted"] is True
+    resp = await client.post("/api/lut/phone-a", json=REPORT)
+    assert resp.status == 200, await resp.text()
+    assert (await resp.json())["accepted"] is True
+    after = await (await client.get("/scenes/demo?device=phone-a&fps=30")).json()
+    assert after["decision"]["critical_width"] == 32
+    assert after["decision"]["benchmark_wanted"] is False
+
+
+@pytest.mark.parametrize(
+    ("body", "content_type", "status"),
+    [
+        (b"{not json", "application/json", 400),
+        (json.dumps({**REPORT, "fps": {"16": -1}}).encode(), "application/json", 400),
+        (json.dumps(REPORT).encode(), "text/plain", 400),
+        (b"[" + b"1," * 40000 + b"1]", "application/json", 413),
+    ],
+)
+async def test_bad_lut_reports(client: Any, body: bytes, content_type: str, status: int) -> None:
+    resp = await client.post("/api/lut/phone-b", data=body, headers={"Content-Type": content_type})
+    assert resp.status in (status, 400), await resp.text()
+    assert resp.status < 500
+    assert "error" in await resp.json()
+
+
+async def test_lut_reports_are_rate_limited(client: Any) -> None:
+    statuses = [(await client.post("/api/lut/phone-c", json=REPORT)).status for _ in range(8)]
+    assert statuses[:6] == [200] * 6
+    assert statuses[-1] == 429
+
+
+# -- admin, health, metrics ----------------------------------------------------------------
+async def test_admin_needs_the_bearer_token(client: Any) -> None:
+    assert (await client.get("/admin/cache")).status == 401
+    wrong = await client.get("/admin/cache", headers={"Authorization": "Bearer nope"})
+    assert wrong.status == 403
+    ok = await client.get("/admin/cache", headers={"Authorization": f"Bearer {TOKEN}"})
+    assert ok.status == 200
+    assert (await ok.json())["mode"] == "origin"
+
+
+def test_generated_admin_token_file_is_private(
+    store: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from nerfhub.server.app import TOKEN as TOKEN_KEY
+    from nerfhub.server.app import create_app
+
+    monkeypatch.delenv("NERFHUB_ADMIN_TOKEN", raising=False)
+    app = create_app(Settings(store=store))
+    path = store / "admin-token"
+    assert path.stat().st_mode & 0o777 == 0o600
+    assert path.read_text().strip() == app[TOKEN_KEY]
+    assert len(app[TOKEN_KEY]) >= 32
+
+
+async def test_health_and_metrics(client: Any) -> None:
+    assert (await (await client.get("/healthz")).json())["status"] == "ok"
+    await client.get("/scenes/demo")
+    text = await (await client.get("/metrics")).text()
+    assert "# TYPE nerfhub_negotiations_total counter" in text
+    assert 'nerfhub_requests_total{route="scene",status="200"} 1' in text
+
+
+def test_settings_are_validated(tmp_path: Path) -> None:
+    with pytest.raises(InputError, match="exactly one"):
+        Settings().validate()
+    with pytest.raises(InputError, match="no such store"):
+        Settings(store=tmp_path / "missing").validate()
+    with pytest.raises(InputError, match="cache-dir"):
+        Settings(origin="http://127.0.0.1:1").validate()
+
+
+# -- the event loop never blocks -------------------------------------------------------------
+async def test_handlers_do_not_block_the_event_loop(
+    client: Any, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Slow every disk primitive the handlers use; a handler calling one on the loop
+    would stall the ticker for that long."""
+    from nerfhub.cache import catalog, store
+
+    def slow(fn: Any) -> Any:
+        def wrapped(*a: Any, **k: Any) -> Any:
+            time.sleep(0.25)
+            return fn(*a, **k)
+
+        return wrapped
+
+    monkeypatch.setattr(store.BlobStore, "path", slow(store.BlobStore.path))
+    monkeypatch.setattr(catalog.Catalogs, "get", slow(catalog.Catalogs.get))
+    monkeypatch.setattr(catalog.Catalogs, "names", slow(catalog.Catalogs.names))
+    gaps: list[float] = []
+    stop = asyncio.Event()
+
+    async def ticker() -> None:
+        last = time.perf_counter()
+        while not stop.is_set():
+            await asyncio.sleep(0.01)
+            now = time.perf_counter()
+            gaps.append(now - last)
+            last = now
+
+    task = asyncio.create_task(ticker())
+    sha = CASES[0].etag.strip('"')
+    await asyncio.gather(
+        client.get("/scenes"), client.get(f"/assets/{sha}"), client.get("/scenes/demo?fps=60")
+    )
+    stop.set()
+    await task
+    assert max(gaps) < 0.2, max(gaps)
