@@ -79,6 +79,7 @@ __all__ = [
     "LUTUpdate",
     "SceneLUT",
     "check_device_class",
+    "report_json",
     "seed_fps",
     "seed_table",
     "validate_report",
@@ -386,6 +387,11 @@ def _outlier(report: LUTReport, reports: list[LUTReport]) -> str | None:
 
 
 # -- the stored file --------------------------------------------------------------------------
+
+
+def report_json(r: LUTReport) -> dict[str, object]:
+    """``r`` as the JSON body :func:`validate_report` accepts (an edge forwards it so)."""
+    return {"device_class": r.device_class, "scene_type": r.scene_type, **_report_json(r)}
 
 
 def _report_json(r: LUTReport) -> dict[str, object]:

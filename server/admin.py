@@ -61,3 +61,11 @@ def check_bearer(request: web.Request, token: str) -> None:
         raise Unauthorized("admin endpoints take Authorization: Bearer <token>")
     if not hmac.compare_digest(given.strip().encode(), token.encode()):
         raise Forbidden("wrong admin token")
+
+
+def has_bearer(request: web.Request, token: str) -> bool:
+    """Whether ``request`` carries the right bearer token (no error when it does not)."""
+    scheme, _, given = request.headers.get("Authorization", "").partition(" ")
+    return scheme.lower() == "bearer" and hmac.compare_digest(
+        given.strip().encode(), token.encode()
+    )

@@ -6,6 +6,8 @@ in origin mode, the origin behind a diskcache in edge mode) opens and closes in 
 
 from __future__ import annotations
 
+import hashlib
+import ipaddress
 import json
 import logging
 import time
@@ -15,11 +17,15 @@ from pathlib import Path
 
 from aiohttp import web
 
-from nerfhub.cache.lut import validate_report
+from nerfhub.cache.lut import check_device_class, validate_report
+from nerfhub.cache.schema import canonical_bytes, check_scene_name
+from nerfhub.cache.store import check_sha256
 from nerfhub.errors import InputError, NerfhubError
-from nerfhub.server.admin import check_bearer, resolve_token
+from nerfhub.server.admin import check_bearer, has_bearer, resolve_token
 from nerfhub.server.assets import EXPOSE, handle_asset
+from nerfhub.server.conditional import none_match
 from nerfhub.server.context import ACCEPT_CH, HEADER_DEVICE, HEADER_FPS, HEADER_TOLERANCE
+from nerfhub.server.edge import GENERATION_HEADER, EdgeSource, NotInEdgeMode, check_admin_body
 from nerfhub.server.errors import errors_middleware
 from nerfhub.server.metrics import HELP, Metrics
 from nerfhub.server.origin import OriginSource, Source
@@ -114,10 +120,23 @@ async def read_json(request: web.Request, limit: int = MAX_BODY_BYTES) -> object
         raise InputError(f"request body is not JSON: {exc}") from None
 
 
+def client_address(request: web.Request) -> str:
+    """Who a request is for: the peer, or the viewer an authenticated edge forwards for."""
+    peer = request.remote or "?"
+    forwarded = request.headers.get("X-Forwarded-For")
+    if forwarded and has_bearer(request, request.app[TOKEN]):
+        first = forwarded.split(",", 1)[0].strip()
+        try:
+            return str(ipaddress.ip_address(first))
+        except ValueError:
+            return peer
+    return peer
+
+
 async def handle_lut_report(request: web.Request) -> web.Response:
     """``POST /api/lut/{device_class}``: one client's smoothness benchmark (paper §3.2.1)."""
     s = request.app[SETTINGS]
-    peer = request.remote or "?"
+    peer = client_address(request)
     window: deque[float] = request.app[RATE][peer]
     now = time.monotonic()
     while window and now - window[0] > 60:
@@ -129,7 +148,7 @@ async def handle_lut_report(request: web.Request) -> web.Response:
     body = await read_json(request)
     report = validate_report(body, device_class=request.match_info["device_class"])
     window.append(now)
-    update = await request.app[SOURCE].add_report(report)
+    update = await request.app[SOURCE].add_report(report, client=peer)
     m = request.app[METRICS]
     m.inc("nerfhub_lut_reports_total", outcome="accepted" if update.accepted else "rejected")
     return web.json_response(
@@ -139,10 +158,107 @@ async def handle_lut_report(request: web.Request) -> web.Response:
             "scene_type": report.scene_type,
             "table": {str(w): f for w, f in update.table.fps.items()},
             "samples": {str(w): n for w, n in update.table.samples.items()},
+            "reports": update.table.reports,
+            "rejected": update.table.rejected,
+            "updated": update.table.updated,
         },
         status=200 if update.accepted else 422,
         headers={"Cache-Control": "no-store", "Access-Control-Allow-Origin": "*"},
     )
+
+
+async def handle_lut_table(request: web.Request) -> web.Response:
+    """``GET /api/lut/{device_class}``: the class's medians (edges and clients read it)."""
+    dclass = check_device_class(request.match_info["device_class"], path="device class")
+    table = await request.app[SOURCE].lut(dclass) or {}
+    body = json.dumps(
+        {
+            "device_class": dclass,
+            "tables": {t: {str(w): f for w, f in sorted(row.items())} for t, row in table.items()},
+        },
+        separators=(",", ":"),
+    ).encode()
+    etag = f'"{hashlib.sha256(body).hexdigest()[:32]}"'
+    headers = {"ETag": etag, "Cache-Control": "no-cache", "Access-Control-Allow-Origin": "*"}
+    if none_match(request.headers.get("If-None-Match"), etag):
+        return web.Response(status=304, headers=headers)
+    return web.Response(body=body, content_type="application/json", headers=headers)
+
+
+async def handle_catalog_list(request: web.Request) -> web.Response:
+    """``GET /catalogs``: every published scene with its catalog's sha256 and generation."""
+    if request.query:
+        raise InputError("GET /catalogs takes no query parameters")
+    source = request.app[SOURCE]
+    out = []
+    for name in await source.scene_names():
+        try:
+            cat = await source.catalog(name)
+        except InputError:
+            continue
+        out.append({"name": name, "sha256": cat.sha256, "generation": cat.generation})
+    return web.json_response({"scenes": out}, headers={"Cache-Control": "no-cache"})
+
+
+async def handle_catalog(request: web.Request) -> web.Response:
+    """``GET /catalogs/{name}``: the scene's catalog document, byte for byte as stored
+    (its sha256 is the ETag), for edges to pull and revalidate (``If-None-Match``)."""
+    if request.query:
+        raise InputError("GET /catalogs/NAME takes no query parameters")
+    cat = await request.app[SOURCE].catalog(request.match_info["name"])
+    etag = f'"{cat.sha256}"'
+    headers = {
+        "ETag": etag,
+        "Cache-Control": "no-cache",
+        GENERATION_HEADER: str(cat.generation),
+        "Access-Control-Allow-Origin": "*",
+    }
+    if none_match(request.headers.get("If-None-Match"), etag):
+        return web.Response(status=304, headers=headers)
+    body = canonical_bytes(cat.prepared.document)
+    return web.Response(body=body, content_type="application/json", headers=headers)
+
+
+def _edge(request: web.Request) -> EdgeSource:
+    check_bearer(request, request.app[TOKEN])
+    source = request.app[SOURCE]
+    if not isinstance(source, EdgeSource):
+        raise NotInEdgeMode(
+            "this server is an origin (nerfhub serve --store): it has no edge cache to "
+            "purge or warm; send this to an edge (nerfhub serve --origin URL)"
+        )
+    return source
+
+
+async def handle_purge(request: web.Request) -> web.Response:
+    """``POST /admin/cache/purge`` with ``{"all": true}``, ``{"scene": NAME}`` or
+    ``{"blob": SHA256}``."""
+    source = _edge(request)
+    body = check_admin_body(await read_json(request), ("all", "scene", "blob"))
+    if len(body) != 1 or body.get("all", True) is not True:
+        raise InputError('give exactly one of {"all": true}, {"scene": NAME}, {"blob": SHA256}')
+    if "scene" in body:
+        if not isinstance(body["scene"], str):
+            raise InputError("scene: expected a scene name")
+        result = await source.purge(scene=check_scene_name(body["scene"]))
+    elif "blob" in body:
+        if not isinstance(body["blob"], str):
+            raise InputError("blob: expected a sha256")
+        result = await source.purge(blob=check_sha256(body["blob"]))
+    else:
+        result = await source.purge()
+    request.app[METRICS].inc("nerfhub_cache_purged_total", result["removed"])
+    return web.json_response({"purged": body, **result}, headers={"Cache-Control": "no-store"})
+
+
+async def handle_warm(request: web.Request) -> web.Response:
+    """``POST /admin/cache/warm`` with ``{"scene": NAME}``: fetch its Pareto blobs."""
+    source = _edge(request)
+    body = check_admin_body(await read_json(request), ("scene",))
+    if not isinstance(body.get("scene"), str):
+        raise InputError('expected {"scene": NAME}')
+    result = await source.warm(check_scene_name(body["scene"]))
+    return web.json_response(result, headers={"Cache-Control": "no-store"})
 
 
 async def handle_admin_cache(request: web.Request) -> web.Response:
@@ -169,13 +285,10 @@ async def handle_viewer(request: web.Request) -> web.StreamResponse:
 
 
 # -- the application ------------------------------------------------------------------------
-def _make_source(settings: Settings) -> Source:
+def _make_source(settings: Settings, metrics: Metrics) -> Source:
     if settings.store is not None:
         return OriginSource(settings.store, ttl=settings.catalog_ttl_s)
-    from nerfhub.server.edge import EdgeSource  # edge mode only
-
-    edge: Source = EdgeSource(settings)
-    return edge
+    return EdgeSource(settings, metrics)
 
 
 def create_app(settings: Settings) -> web.Application:
@@ -190,7 +303,7 @@ def create_app(settings: Settings) -> web.Application:
     )
 
     async def source_ctx(app: web.Application) -> AsyncIterator[None]:
-        source = _make_source(settings)
+        source = _make_source(settings, app[METRICS])
         app[SOURCE] = source
         yield
         await source.close()
@@ -206,11 +319,12 @@ def create_app(settings: Settings) -> web.Application:
     r.add_route("OPTIONS", "/assets/{sha256}", handle_preflight)
     r.add_post("/api/lut/{device_class}", handle_lut_report)
     r.add_route("OPTIONS", "/api/lut/{device_class}", handle_preflight)
+    r.add_get("/api/lut/{device_class}", handle_lut_table)
+    r.add_get("/catalogs", handle_catalog_list)
+    r.add_get("/catalogs/{name}", handle_catalog)
     r.add_get("/admin/cache", handle_admin_cache)
-    if settings.store is None:
-        from nerfhub.server.edge import add_edge_admin_routes
-
-        add_edge_admin_routes(app)
+    r.add_post("/admin/cache/purge", handle_purge)
+    r.add_post("/admin/cache/warm", handle_warm)
     r.add_get("/", handle_viewer)
     client = settings.client_dir or PACKAGED_CLIENT
     if client.is_dir():

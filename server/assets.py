@@ -13,7 +13,14 @@ from typing import IO
 
 from aiohttp import web
 
-from nerfhub.server.conditional import etag_for, evaluate, parse_repr_digest_value
+from nerfhub.errors import NerfhubError
+from nerfhub.server.conditional import (
+    IMMUTABLE_CACHE_CONTROL,
+    etag_for,
+    evaluate,
+    parse_repr_digest_value,
+)
+from nerfhub.server.edge import EdgeSource, Fill
 from nerfhub.server.metrics import Metrics
 from nerfhub.server.origin import BlobFile, Source
 from nerfhub.server.ranges import (
@@ -135,9 +142,85 @@ async def serve_blob(request: web.Request, blob: BlobFile, metrics: Metrics) -> 
         fobj.close()  # closing a read-only descriptor does not block; never leak it on cancel
 
 
+#: request headers that make a response depend on the blob's size or validators; a request
+#: with any of them waits for a fill to complete rather than streaming it
+_NEEDS_WHOLE = (
+    "Range",
+    "If-Range",
+    "If-Match",
+    "If-None-Match",
+    "If-Modified-Since",
+    "If-Unmodified-Since",
+)
+
+
+async def stream_fill(
+    request: web.Request, source: EdgeSource, fill: Fill, metrics: Metrics
+) -> web.StreamResponse:
+    """A plain ``GET`` of a blob the edge is still fetching: a 200 whose body follows the
+    fill chunk by chunk (issue 5 §5, streaming while an edge fills from its origin). It
+    carries the origin's ``Content-Length`` (so viewers can show progress); if the fill
+    fails, the connection is cut short of it, so a client never takes a partial blob for a
+    whole one."""
+    headers = cors(
+        {
+            "ETag": etag_for(fill.sha256),
+            "Cache-Control": IMMUTABLE_CACHE_CONTROL,
+            "Accept-Ranges": "bytes",
+            "Repr-Digest": parse_repr_digest_value(fill.sha256),
+        }
+    )
+    resp = web.StreamResponse(status=200, headers=headers)
+    resp.content_length = fill.size
+    metrics.inc("nerfhub_streamed_fills_total")
+    started = False
+    sent = 0
+
+    async def write(chunk: bytes) -> None:
+        nonlocal started, sent
+        if not started:
+            resp.content_type = sniff_media_type(chunk[:8])
+            await resp.prepare(request)
+            started = True
+        await resp.write(chunk)
+        sent += len(chunk)
+
+    try:
+        await source.stream(fill, write)
+    except NerfhubError:
+        if not started:
+            raise  # nothing sent yet: an ordinary JSON error
+        if request.transport is not None:
+            request.transport.abort()  # short of Content-Length: never a clean end
+        raise ConnectionResetError("origin fill failed mid-stream") from None
+    if not started:  # an empty blob
+        resp.content_type = "application/octet-stream"
+        await resp.prepare(request)
+    await resp.write_eof()
+    metrics.inc("nerfhub_requests_total", route="assets", status="200")
+    metrics.inc("nerfhub_response_bytes_total", sent, route="assets")
+    return resp
+
+
 async def handle_asset(request: web.Request) -> web.StreamResponse:
     from nerfhub.server.app import METRICS, SOURCE
 
     source: Source = request.app[SOURCE]
-    blob = await source.blob(request.match_info["sha256"])
-    return await serve_blob(request, blob, request.app[METRICS])
+    metrics = request.app[METRICS]
+    sha = request.match_info["sha256"]
+    if (
+        isinstance(source, EdgeSource)
+        and request.method == "GET"
+        and not any(h in request.headers for h in _NEEDS_WHOLE)
+    ):
+        fill = await source.fill(sha)
+        if fill is not None:
+            return await stream_fill(request, source, fill, metrics)
+    for attempt in (1, 2):
+        blob = await source.blob(sha)
+        try:
+            return await serve_blob(request, blob, metrics)
+        except FileNotFoundError:  # evicted between the lookup and the open (edge mode)
+            if attempt == 2:
+                raise
+    raise AssertionError("unreachable")

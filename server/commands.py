@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
 import sys
 from pathlib import Path
 
@@ -50,6 +51,7 @@ def settings_from(args: argparse.Namespace) -> Settings:
         host=args.host,
         port=args.port,
         client_dir=args.client_dir,
+        origin_token=os.environ.get("NERFHUB_ORIGIN_TOKEN") or None,
         access_log=not args.no_access_log,
     ).validate()
 
@@ -105,7 +107,9 @@ def add_serve_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[t
             "/assets is immutable and content-addressed; GET /scenes/NAME negotiates the "
             "variant from the request's context (DESIGN §4). Admin endpoints need the "
             "bearer token from $NERFHUB_ADMIN_TOKEN or the generated file admin-token "
-            "(mode 0600) in the store / cache folder."
+            "(mode 0600) in the store / cache folder. An edge sends $NERFHUB_ORIGIN_TOKEN "
+            "(the origin's admin token) with forwarded LUT reports, so that the origin "
+            "rate-limits them per viewer rather than per edge."
         ),
     )
     serve.add_argument("--store", type=Path, default=None, metavar="STORE")

@@ -236,6 +236,16 @@ def _if_range(value: str, current: EntityTag) -> bool:
     return tag is not None and strong_match(tag, current)
 
 
+def none_match(if_none_match: str | None, etag: str) -> bool:
+    """Whether an ``If-None-Match`` field value matches ``etag`` (weak comparison, RFC 9110
+    §13.1.2): the 304 test for the server's small non-blob responses (manifests, catalogs)."""
+    if if_none_match is None:
+        return False
+    tags = parse_entity_tags(if_none_match)
+    opaque = etag.strip('"')
+    return tags == "*" or (isinstance(tags, tuple) and any(t.opaque == opaque for t in tags))
+
+
 def etag_for(sha256_hex: str) -> str:
     """The strong ETag of the blob with this sha256: ``"<sha256>"`` (RFC 9110 §8.8.3)."""
     _check_sha256(sha256_hex)

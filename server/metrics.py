@@ -56,4 +56,7 @@ HELP = {
     "nerfhub_cache_misses_total": "edge blob cache misses",
     "nerfhub_origin_fetches_total": "blob fetches from the origin",
     "nerfhub_lut_reports_total": "LUT benchmark reports by outcome",
+    "nerfhub_stale_catalogs_total": "catalogs served stale because the origin was unreachable",
+    "nerfhub_cache_purged_total": "edge cache entries removed by admin purges",
+    "nerfhub_streamed_fills_total": "edge responses streamed while their blob was being filled",
 }

@@ -51,7 +51,7 @@ class Source(Protocol):
 
     async def lut(self, device_class: str | None) -> Mapping[str, Mapping[int, float]] | None: ...
 
-    async def add_report(self, report: LUTReport) -> LUTUpdate: ...
+    async def add_report(self, report: LUTReport, client: str | None = None) -> LUTUpdate: ...
 
     async def close(self) -> None: ...
 
@@ -115,7 +115,7 @@ class OriginSource:
         table = await loop.run_in_executor(None, self.luts.table, device_class)
         return table or None
 
-    async def add_report(self, report: LUTReport) -> LUTUpdate:
+    async def add_report(self, report: LUTReport, client: str | None = None) -> LUTUpdate:
         loop = asyncio.get_running_loop()
         return await loop.run_in_executor(None, self.luts.add, report)
 

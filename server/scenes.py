@@ -16,7 +16,7 @@ from typing import Any
 from aiohttp import web
 
 from nerfhub.errors import InputError
-from nerfhub.server.conditional import parse_entity_tags
+from nerfhub.server.conditional import none_match
 from nerfhub.server.context import ACCEPT_CH, Context, parse_context
 from nerfhub.server.negotiate import Decision, negotiate
 from nerfhub.server.origin import SceneCatalog
@@ -145,13 +145,8 @@ async def handle_scene(request: web.Request) -> web.Response:
     }
     if vary:
         headers["Vary"] = ", ".join(vary)
-    inm = request.headers.get("If-None-Match")
-    if inm is not None:
-        tags = parse_entity_tags(inm)
-        if tags == "*" or (
-            isinstance(tags, tuple) and any(t.opaque == etag.strip('"') for t in tags)
-        ):
-            metrics.inc("nerfhub_requests_total", route="scene", status="304")
-            return web.Response(status=304, headers=headers)
+    if none_match(request.headers.get("If-None-Match"), etag):
+        metrics.inc("nerfhub_requests_total", route="scene", status="304")
+        return web.Response(status=304, headers=headers)
     metrics.inc("nerfhub_requests_total", route="scene", status="200")
     return web.Response(body=body, content_type="application/json", headers=headers)

@@ -42,6 +42,9 @@ class Settings:
     catalog_ttl_s: float = 2.0
     #: ``Cache-Control: max-age`` of negotiated manifests (short: they depend on the LUT)
     manifest_max_age_s: int = 60
+    #: edge mode: the origin's admin token (``NERFHUB_ORIGIN_TOKEN``), sent as a bearer
+    #: token so that the origin rate-limits forwarded LUT reports per viewer, not per edge
+    origin_token: str | None = None
     #: edge mode: seconds to wait for the origin per request
     origin_timeout_s: float = 30.0
     #: LUT reports accepted per client address per minute
