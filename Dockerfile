@@ -14,6 +14,6 @@ ENV PATH="/opt/nerfhub/.venv/bin:${PATH}" \
     NERFHUB_HOME=/data
 VOLUME ["/data"]
 EXPOSE 8080
-# Until the server lands (issue #5) the demo builds and lists the built-in scene; then this
-# becomes `nerfhub demo --host 0.0.0.0 --port 8080`, serving the viewer on port 8080.
-CMD ["nerfhub", "demo"]
+# Builds the built-in scene into /data/store on first start (a few minutes; resumed if
+# interrupted; skipped once published), then serves it and the viewer on port 8080.
+CMD ["nerfhub", "demo", "--host", "0.0.0.0", "--port", "8080"]

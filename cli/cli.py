@@ -32,6 +32,29 @@ def _handler(module: str, name: str) -> Handler:
     return run
 
 
+def _demo(args: argparse.Namespace) -> int:
+    """``nerfhub demo``: the offline build of the built-in scene, then ``serve`` on its store."""
+    build = _handler("nerfhub.offline.commands", "cmd_demo")
+    status = build(args)
+    if status or args.no_serve:
+        return status
+    from nerfhub.offline.commands import default_home, demo_scene_name, demo_store
+
+    home = args.home if args.home is not None else default_home()
+    serve = argparse.Namespace(
+        store=demo_store(home),
+        origin=None,
+        cache_dir=None,
+        cache_size=1 << 30,
+        host=args.host,
+        port=args.port,
+        client_dir=None,
+        no_access_log=False,
+    )
+    print(f"\nviewer: http://{args.host}:{args.port}/?scene={demo_scene_name(args.data)}")
+    return _handler("nerfhub.server.commands", "cmd_serve")(serve)
+
+
 def _positive_int(text: str) -> int:
     try:
         value = int(text)
@@ -78,10 +101,13 @@ def build_parser() -> argparse.ArgumentParser:
     # -- demo ---------------------------------------------------------------------------
     demo = sub.add_parser(
         "demo",
-        help="the main job on the embedded default scene",
+        help="build the embedded default scene and serve it with the viewer",
         description=(
-            "Build the built-in procedural scene into the nerfhub home folder if it is not "
-            "there yet, and list it.\nNeeds no network and no shared data."
+            "Render the built-in procedural scene into the nerfhub home folder, build it into "
+            "HOME/store as scene 'builtin' (train with the tiny preset, profile every width, "
+            "publish the Pareto variants; a few minutes on 2 cores, skipped when already "
+            "published, resumed when interrupted), then serve the store and print the "
+            "viewer's URL.\nNeeds no network and no shared data."
         ),
         formatter_class=fmt,
     )
@@ -91,7 +117,25 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="where the demo keeps its files (default: $NERFHUB_HOME or ~/.cache/nerfhub)",
     )
-    demo.set_defaults(func=_handler("nerfhub.offline.commands", "cmd_demo"))
+    demo.add_argument(
+        "--data",
+        type=Path,
+        default=None,
+        metavar="DATA_DIR",
+        help="build this dataset (Blender or LLFF layout) instead of the built-in scene",
+    )
+    demo.add_argument(
+        "--preset",
+        choices=("tiny", "default", "paper"),
+        default=None,
+        help="training preset (default: tiny for the built-in scene, default for --data)",
+    )
+    demo.add_argument("--host", default="127.0.0.1", help="listen address (default 127.0.0.1)")
+    demo.add_argument("--port", type=int, default=8080, help="listen port (default 8080)")
+    demo.add_argument(
+        "--no-serve", action="store_true", help="build and publish only; do not start the server"
+    )
+    demo.set_defaults(func=_demo)
 
     # -- data ---------------------------------------------------------------------------
     data = sub.add_parser("data", help="inspect datasets; write the built-in scene")

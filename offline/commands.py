@@ -58,31 +58,73 @@ def cmd_data_builtin(args: argparse.Namespace) -> int:
     return 0
 
 
+def demo_store(home: Path) -> Path:
+    return home / "store"
+
+
+def demo_scene_name(data: Path | None) -> str:
+    """The demo's scene name: ``builtin``, or ``--data``'s folder name made a scene name."""
+    if data is None:
+        return "builtin"
+    import re
+
+    from nerfhub.cache.schema import check_scene_name
+
+    return check_scene_name(
+        re.sub(r"[^a-z0-9-]+", "-", data.resolve().name.lower()).strip("-")[:48] or "scene"
+    )
+
+
 def cmd_demo(args: argparse.Namespace) -> int:
+    """Write the built-in scene, then build it into ``HOME/store`` as scene ``builtin``
+    (train with the tiny preset, profile, publish) unless it is published already. The
+    CLI's ``demo`` then serves that store (see ``nerfhub.cli``)."""
+    from nerfhub.cache.catalog import Catalogs
+    from nerfhub.cache.store import BlobStore
+    from nerfhub.offline.build import profile_stored, scene_work
     from nerfhub.offline.builtin import BuiltinSceneConfig, write_builtin_scene
     from nerfhub.offline.datainfo import describe, format_info
     from nerfhub.offline.presets import preset
+    from nerfhub.offline.profile import ProfileConfig
+    from nerfhub.offline.search import SearchConfig
+    from nerfhub.offline.store_commands import _bars, _summary
     from nerfhub.offline.train import format_report, train_scene
 
     home = args.home if args.home is not None else default_home()
-    scene_dir = home / "scenes" / "builtin"
-    if not (scene_dir / "transforms_train.json").exists():
-        config = BuiltinSceneConfig()
-        total = config.n_train + config.n_val + config.n_test
+    name = demo_scene_name(args.data)
+    scene_dir = args.data if args.data is not None else home / "scenes" / "builtin"
+    preset_name = args.preset or ("tiny" if args.data is None else "default")
+    if args.data is None and not (scene_dir / "transforms_train.json").exists():
+        scene = BuiltinSceneConfig()
+        total = scene.n_train + scene.n_val + scene.n_test
         print(f"building the built-in scene into {scene_dir} ...")
         with progress_bar(total, "rendering built-in scene", "view") as bar:
-            write_builtin_scene(scene_dir, config, progress=callback(bar))
-    else:
+            write_builtin_scene(scene_dir, scene, progress=callback(bar))
+    elif args.data is None:
         print(f"the built-in scene is already built in {scene_dir}")
     print(format_info(describe(load_dataset(scene_dir, load_images=False))))
-    model_dir = home / "models" / "builtin"
-    print(f"\ntraining it with the tiny preset into {model_dir} (resumes if interrupted) ...")
-    report = train_scene(scene_dir, model_dir, preset("tiny"), progress=_stage_bars())
+    store = demo_store(home)
+    if name in Catalogs(BlobStore(store)).names():
+        print(f"\nscene {name!r} is already published in {store}")
+        return 0
+    work = scene_work(store, name)
+    print(f"\ntraining it with the {preset_name} preset into {work} (resumes if interrupted) ...")
+    config = preset(preset_name)
+    report = train_scene(scene_dir, work / "train", config, progress=_stage_bars())
     print(format_report(report))
-    print(
-        f"\nnext: `nerfhub render --rep {model_dir / 'model'} --out DIR` renders its views; "
-        "serving and the viewer arrive with the server issues (see README)."
-    )
+    print("\nprofiling every width (NSGA-II) and publishing the Pareto variants ...")
+    on_progress, close = _bars()
+    try:
+        prof = profile_stored(
+            store,
+            name,
+            ProfileConfig(search=SearchConfig(seed=config.seed)),
+            progress=on_progress,
+            provenance={"preset": preset_name, "dataset": str(args.data or "builtin")},
+        )
+    finally:
+        close()
+    print(_summary(prof))
     return 0
 
 

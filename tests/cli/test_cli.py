@@ -2,9 +2,14 @@
 
 from __future__ import annotations
 
+import hashlib
 import json
+import signal
+import socket
 import subprocess
 import sys
+import time
+import urllib.request
 from pathlib import Path
 
 import numpy as np
@@ -180,17 +185,45 @@ def test_export_writes_the_mobilenerf_files(rep_dir: Path, tmp_path: Path) -> No
 
 
 @pytest.mark.slow
-def test_demo_builds_and_trains_the_builtin_scene_once(tmp_path: Path) -> None:
-    first = nerfhub("demo", "--home", tmp_path)
-    assert first.returncode == 0, first.stderr
-    assert (tmp_path / "scenes" / "builtin" / "transforms_train.json").is_file()
-    assert (tmp_path / "models" / "builtin" / "model" / "mlp.json").is_file()
-    assert "synthetic" in first.stdout
-    assert "PSNR" in first.stdout
-    again = nerfhub("demo", "--home", tmp_path)
-    assert again.returncode == 0
+def test_demo_builds_publishes_and_serves_the_builtin_scene(tmp_path: Path) -> None:
+    """The README's first command: build once (train, profile, publish), then serve it."""
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "nerfhub", "demo", "--home", str(tmp_path), "--port", str(port)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        manifest = None
+        deadline = time.monotonic() + 900
+        while time.monotonic() < deadline and proc.poll() is None:
+            try:
+                url = f"http://127.0.0.1:{port}/scenes/builtin"
+                with urllib.request.urlopen(url, timeout=2) as resp:
+                    manifest = json.load(resp)
+                    break
+            except OSError:
+                time.sleep(1)
+        assert manifest is not None, "the demo never served the scene"
+        assert manifest["scene"] == "builtin"
+        assert set(manifest["assets"]) == {"geometry", "feat0", "feat1", "mlp"}
+        sha = manifest["assets"]["mlp"]["sha256"]
+        with urllib.request.urlopen(f"http://127.0.0.1:{port}/assets/{sha}") as resp:
+            assert hashlib.sha256(resp.read()).hexdigest() == sha
+    finally:
+        proc.send_signal(signal.SIGINT)  # graceful shutdown
+        out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 0, err[-2000:]
+    assert f"http://127.0.0.1:{port}/?scene=builtin" in out
+    assert "PSNR" in out
+    assert (tmp_path / "store" / "catalogs" / "builtin.json").is_file()
+    again = nerfhub("demo", "--home", tmp_path, "--no-serve")
+    assert again.returncode == 0, again.stderr
     assert "already built" in again.stdout
-    assert "already trained" in again.stdout
+    assert "already published" in again.stdout
 
 
 @pytest.mark.parametrize(
