@@ -29,7 +29,7 @@ from nerfhub.server.edge import GENERATION_HEADER, EdgeSource, NotInEdgeMode, ch
 from nerfhub.server.errors import errors_middleware
 from nerfhub.server.metrics import HELP, Metrics
 from nerfhub.server.origin import OriginSource, Source
-from nerfhub.server.scenes import handle_scene, handle_scene_list
+from nerfhub.server.scenes import handle_cameras, handle_scene, handle_scene_list
 from nerfhub.server.settings import MAX_BODY_BYTES, Settings
 
 log = logging.getLogger("nerfhub.server")
@@ -315,6 +315,7 @@ def create_app(settings: Settings) -> web.Application:
     r.add_get("/scenes", handle_scene_list)
     r.add_get("/scenes/{name}", handle_scene)
     r.add_route("OPTIONS", "/scenes/{name}", handle_preflight)
+    r.add_get("/scenes/{name}/cameras", handle_cameras)
     r.add_get("/assets/{sha256}", handle_asset)  # add_get also answers HEAD
     r.add_route("OPTIONS", "/assets/{sha256}", handle_preflight)
     r.add_post("/api/lut/{device_class}", handle_lut_report)

@@ -79,6 +79,7 @@ def manifest(cat: SceneCatalog, decision: Decision, ctx: Context) -> dict[str, A
             "downlink_mbps": ctx.downlink_mbps,
             "rtt_ms": ctx.rtt_ms,
         },
+        "cameras": f"/scenes/{doc['name']}/cameras",
         "assets": {
             role: {
                 "url": f"/assets/{b['sha256']}",
@@ -149,4 +150,30 @@ async def handle_scene(request: web.Request) -> web.Response:
         metrics.inc("nerfhub_requests_total", route="scene", status="304")
         return web.Response(status=304, headers=headers)
     metrics.inc("nerfhub_requests_total", route="scene", status="200")
+    return web.Response(body=body, content_type="application/json", headers=headers)
+
+
+async def handle_cameras(request: web.Request) -> web.Response:
+    """``GET /scenes/{name}/cameras``: the dataset cameras of the current catalog (split,
+    index, image name, c2w, intrinsics, size), so a viewer can render exactly a dataset
+    view (``/?scene=NAME&view=SPLIT:INDEX``). Not negotiated; its ETag is the catalog's."""
+    from nerfhub.server.app import SOURCE
+
+    if request.query:
+        raise InputError("GET /scenes/NAME/cameras takes no query parameters")
+    cat = await request.app[SOURCE].catalog(request.match_info["name"])
+    etag = f'"{cat.sha256}"'
+    headers = {
+        "ETag": etag,
+        "Cache-Control": "public, max-age=60",
+        "Access-Control-Allow-Origin": "*",
+        "Access-Control-Expose-Headers": "ETag",
+    }
+    if none_match(request.headers.get("If-None-Match"), etag):
+        return web.Response(status=304, headers=headers)
+    doc = cat.prepared.document
+    body = json.dumps(
+        {"scene": doc["name"], "type": doc["scene"]["type"], "cameras": doc["cameras"]},
+        separators=(",", ":"),
+    ).encode()
     return web.Response(body=body, content_type="application/json", headers=headers)

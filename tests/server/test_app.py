@@ -275,3 +275,16 @@ async def test_handlers_do_not_block_the_event_loop(
     stop.set()
     await task
     assert max(gaps) < 0.2, max(gaps)
+
+
+async def test_cameras_of_the_current_catalog(client: Any) -> None:
+    manifest = await (await client.get("/scenes/demo")).json()
+    resp = await client.get(manifest["cameras"])
+    assert resp.status == 200
+    doc = await resp.json()
+    assert doc["scene"] == "demo"
+    assert {"split", "index", "c2w", "fx", "width"} <= set(doc["cameras"][0])
+    again = await client.get(manifest["cameras"], headers={"If-None-Match": resp.headers["ETag"]})
+    assert again.status == 304
+    assert (await client.get("/scenes/nope/cameras")).status == 404
+    assert (await client.get("/scenes/demo/cameras?x=1")).status == 400
