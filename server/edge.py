@@ -194,7 +194,7 @@ class EdgeSource:
             headers={"User-Agent": "nerfhub-edge"},
         )
         self.fills: dict[str, Fill] = {}
-        self.tasks: set[asyncio.Task[None]] = set()
+        self.tasks: set[asyncio.Task[Any]] = set()
         # sha -> [path, stat signature, last LRU touch] of cache files verified since start
         self.verified: dict[str, tuple[Path, tuple[int, int, int, int], float]] = {}
         self.missing: dict[str, float] = {}
@@ -232,7 +232,9 @@ class EdgeSource:
         if task is None:
             task = asyncio.create_task(make(), name=f"origin {key}")
             self.remote_fetches[key] = task
+            self.tasks.add(task)
             task.add_done_callback(lambda _: self.remote_fetches.pop(key, None))
+            task.add_done_callback(self.tasks.discard)
         return await asyncio.shield(task)
 
     async def scene_names(self) -> list[str]:
