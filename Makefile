@@ -1,6 +1,6 @@
 # The two commands of the README's quick start are `make demo` and `make test`; each sets
 # up what it needs by itself (scripts/setup.sh is idempotent and quick when nothing changed).
-.PHONY: setup demo test lint typecheck unit bench bench-renderer bench-training bench-profile bench-negotiation clean
+.PHONY: setup demo test lint typecheck unit bench bench-renderer bench-training bench-profile bench-negotiation bench-server clean
 
 VENV := .venv/bin
 
@@ -38,7 +38,11 @@ bench-profile: setup
 bench-negotiation: setup
 	$(VENV)/python benchmarks/bench_negotiation.py
 
-bench: bench-renderer bench-training bench-profile bench-negotiation
+bench-server: setup
+	scripts/bench-setup.sh
+	$(VENV)/python benchmarks/bench_server.py
+
+bench: bench-renderer bench-training bench-profile bench-negotiation bench-server
 
 clean:
 	rm -rf .venv client/node_modules .pytest_cache .mypy_cache .ruff_cache

@@ -45,6 +45,7 @@ def manifest(cat: SceneCatalog, decision: Decision, ctx: Context) -> dict[str, A
         "scene": doc["name"],
         "type": doc["scene"]["type"],
         "resolution": doc["scene"]["resolution"],
+        "widths": doc["widths"],
         "catalog": {"sha256": cat.sha256, "generation": cat.generation},
         "variant": {
             "id": v["id"],

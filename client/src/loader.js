@@ -1,0 +1,170 @@
+// Talking to the nerfhub server: the negotiated manifest, the cameras, the immutable blobs
+// (streamed with progress, sha256-verified with Web Crypto) and their decoding.
+import { DRACOLoader } from 'three/addons/loaders/DRACOLoader.js';
+
+export const DRACO_PATH = '/client/node_modules/three/examples/jsm/libs/draco/';
+export const ROLES = ['geometry', 'feat0', 'feat1', 'mlp'];
+
+/** An error answered by the server: keeps its HTTP status and message. */
+export class ServerError extends Error {
+  constructor(status, message, url) {
+    super(`The server answered ${status} for ${url}: ${message}`);
+    this.status = status;
+    this.serverMessage = message;
+    this.url = url;
+  }
+}
+
+async function serverError(resp, url) {
+  let message = resp.statusText || 'error';
+  try {
+    const body = await resp.json();
+    if (body && body.error && body.error.message) message = body.error.message;
+  } catch { /* not JSON */ }
+  return new ServerError(resp.status, message, url);
+}
+
+export async function getJSON(url, options = {}) {
+  let resp;
+  try {
+    resp = await fetch(url, options);
+  } catch (e) {
+    throw new Error(`Could not reach the server for ${url}: ${e.message}`);
+  }
+  if (!resp.ok) throw await serverError(resp, url);
+  try {
+    return await resp.json();
+  } catch (e) {
+    throw new Error(`The server's answer for ${url} is not JSON: ${e.message}`);
+  }
+}
+
+/**
+ * GET /scenes/{name} with the context headers.
+ * @param {{device?: string, qtol?: string|number, fps?: string|number, variant?: string}} ctx
+ */
+export function fetchManifest(scene, ctx) {
+  const headers = {};
+  if (ctx.device) headers['NeRF-Device-Class'] = ctx.device;
+  if (ctx.qtol !== undefined && ctx.qtol !== null && ctx.qtol !== '') headers['NeRF-Quality-Tolerance'] = String(ctx.qtol);
+  if (ctx.fps !== undefined && ctx.fps !== null && ctx.fps !== '') headers['NeRF-FPS-Target'] = String(ctx.fps);
+  let url = `/scenes/${encodeURIComponent(scene)}`;
+  if (ctx.variant) url += `?variant=${encodeURIComponent(ctx.variant)}`;
+  return getJSON(url, { headers, cache: 'no-cache' });
+}
+
+export function hex(buffer) {
+  return Array.from(new Uint8Array(buffer), (b) => b.toString(16).padStart(2, '0')).join('');
+}
+
+/**
+ * Fetch the manifest's four blobs in parallel; `onProgress(received, total)` as bytes
+ * arrive. Verifies every blob's sha256. Returns {role: ArrayBuffer} and the byte count.
+ */
+export async function fetchAssets(manifest, onProgress = () => {}) {
+  const assets = manifest.assets || {};
+  for (const role of ROLES) {
+    if (!assets[role] || !assets[role].url) throw new Error(`The manifest lacks the ${role} asset`);
+  }
+  const total = ROLES.reduce((s, r) => s + (Number(assets[r].size) || 0), 0);
+  const got = Object.fromEntries(ROLES.map((r) => [r, 0]));
+  const report = () => onProgress(ROLES.reduce((s, r) => s + got[r], 0), total);
+  report();
+  const one = async (role) => {
+    const a = assets[role];
+    let resp;
+    try {
+      resp = await fetch(a.url);
+    } catch (e) {
+      throw new Error(`Could not download the ${role} asset (${a.url}): ${e.message}`);
+    }
+    if (!resp.ok) throw await serverError(resp, a.url);
+    const chunks = [];
+    let n = 0;
+    if (resp.body && resp.body.getReader) {
+      const reader = resp.body.getReader();
+      for (;;) {
+        const { done, value } = await reader.read();
+        if (done) break;
+        chunks.push(value);
+        n += value.byteLength;
+        got[role] = n;
+        report();
+      }
+    } else {
+      const buf = new Uint8Array(await resp.arrayBuffer());
+      chunks.push(buf);
+      n = buf.byteLength;
+      got[role] = n;
+      report();
+    }
+    const bytes = new Uint8Array(n);
+    let off = 0;
+    for (const c of chunks) { bytes.set(c, off); off += c.byteLength; }
+    if (!crypto.subtle) throw new Error('Web Crypto (crypto.subtle) is unavailable: the page must be served from a secure context');
+    const digest = hex(await crypto.subtle.digest('SHA-256', bytes));
+    if (digest !== String(a.sha256).toLowerCase()) {
+      const err = new Error(`The ${role} asset failed its integrity check: expected sha256 ${a.sha256}, got ${digest}`);
+      err.kind = 'hash';
+      throw err;
+    }
+    return [role, bytes.buffer];
+  };
+  const results = await Promise.all(ROLES.map(one));
+  return { buffers: Object.fromEntries(results), bytes: ROLES.reduce((s, r) => s + got[r], 0) };
+}
+
+let draco = null;
+function dracoLoader() {
+  if (!draco) {
+    draco = new DRACOLoader();
+    draco.setDecoderPath(DRACO_PATH);
+  }
+  return draco;
+}
+
+/** Draco bytes -> BufferGeometry with position and uv. */
+export function decodeGeometry(buffer) {
+  return new Promise((resolve, reject) => {
+    const fail = (e) => reject(new Error(`Could not decode the geometry (Draco): ${e && e.message ? e.message : e}`));
+    try {
+      dracoLoader().parse(buffer, (geometry) => {
+        if (!geometry.getAttribute('position') || !geometry.getAttribute('uv')) {
+          fail(new Error('the mesh lacks positions or texture coordinates'));
+          return;
+        }
+        resolve(geometry);
+      }, fail);
+    } catch (e) {
+      fail(e);
+    }
+  });
+}
+
+/** PNG bytes -> ImageBitmap, unpremultiplied, no colour conversion (features live in alpha too). */
+export async function decodePNG(buffer, role) {
+  try {
+    const blob = new Blob([buffer], { type: 'image/png' });
+    return await createImageBitmap(blob, {
+      premultiplyAlpha: 'none',
+      colorSpaceConversion: 'none',
+      imageOrientation: 'none',
+    });
+  } catch (e) {
+    throw new Error(`Could not decode the ${role} texture (PNG): ${e.message || e}`);
+  }
+}
+
+/** MLP JSON bytes -> the MobileNeRF record. */
+export function decodeMLP(buffer) {
+  let obj;
+  try {
+    obj = JSON.parse(new TextDecoder().decode(buffer));
+  } catch (e) {
+    throw new Error(`Could not decode the MLP (JSON): ${e.message}`);
+  }
+  for (const k of ['0_weights', '0_bias', '1_weights', '1_bias', '2_weights', '2_bias']) {
+    if (!(k in obj)) throw new Error(`Could not decode the MLP: it lacks ${k}`);
+  }
+  return obj;
+}

@@ -1,0 +1,138 @@
+"""A trained, profiled store served by a real ``nerfhub serve`` and Debian's Chromium driven
+by Playwright (FACTS: never ``playwright install``; SwiftShader gives WebGL2 headless).
+
+The store holds scene ``small`` (the small built-in scene, trained and profiled with the
+CI-sized settings of the offline tests) and scene ``broken`` (``small``'s catalog with a
+geometry blob that is not Draco, for the decode-error path).
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import os
+import socket
+import subprocess
+import sys
+import time
+import urllib.request
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from nerfhub.cache.catalog import Catalogs
+from nerfhub.cache.store import BlobStore
+from nerfhub.offline.build import profile_stored, scene_work
+from nerfhub.offline.profile import ProfileConfig
+from nerfhub.offline.search import SearchConfig
+from nerfhub.offline.train import train_scene
+from tests.offline.training_fixtures import small_config, small_scene
+
+CHROMIUM = Path("/usr/bin/chromium")
+#: FACTS: headless WebGL2 with float render targets through SwiftShader
+CHROMIUM_ARGS = [
+    "--headless",
+    "--no-sandbox",
+    "--enable-unsafe-swiftshader",
+    "--use-angle=swiftshader",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--no-first-run",
+]
+TOKEN = "browser-test-admin-token-0123"
+PROFILE = ProfileConfig(search=SearchConfig(pop_size=20, max_generations=4), views=3, workers=1)
+
+
+@pytest.fixture(scope="session")
+def viewer_store(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    data = small_scene(tmp_path_factory.mktemp("data"))
+    root = tmp_path_factory.mktemp("store")
+    train_scene(data, scene_work(root, "small") / "train", small_config(), log=lambda _: None)
+    profile_stored(root, "small", PROFILE, log=lambda _: None)
+    blobs = BlobStore(root)
+    catalogs = Catalogs(blobs)
+    doc: dict[str, Any] = copy.deepcopy(dict(catalogs.get("small").document))
+    doc["name"] = "broken"
+    garbage = b"this is not a Draco mesh" * 40
+    ref = {
+        "sha256": blobs.put(garbage),
+        "size": len(garbage),
+        "media_type": "application/vnd.google.draco",
+    }
+    doc["variants"] = {w: vs[:1] for w, vs in doc["variants"].items()}
+    for v in [doc["baseline"], *(vs[0] for vs in doc["variants"].values())]:
+        v["size_bytes"] += len(garbage) - v["blobs"]["geometry"]["size"]
+        v["blobs"]["geometry"] = dict(ref)
+    catalogs.publish("broken", json.loads(json.dumps(doc)))
+    return root
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+@pytest.fixture(scope="session")
+def server(viewer_store: Path, tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
+    """``nerfhub serve`` on the store; yields its base URL. Its log goes to a file (a pipe
+    nobody reads fills up and blocks the server)."""
+    port = _free_port()
+    env = {**os.environ, "NERFHUB_ADMIN_TOKEN": TOKEN}
+    log = (tmp_path_factory.mktemp("server") / "serve.log").open("w")
+    cmd = [sys.executable, "-m", "nerfhub", "serve", "--store", str(viewer_store)]
+    proc = subprocess.Popen(
+        [*cmd, "--port", str(port)], env=env, stdout=log, stderr=subprocess.STDOUT
+    )
+    base = f"http://127.0.0.1:{port}"
+    try:
+        for _ in range(200):
+            try:
+                with urllib.request.urlopen(f"{base}/healthz", timeout=1):
+                    break
+            except OSError:
+                if proc.poll() is not None:
+                    raise RuntimeError(f"nerfhub serve exited; see {log.name}") from None
+                time.sleep(0.1)
+        yield base
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(timeout=15)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+        log.close()
+
+
+@pytest.fixture(scope="session")
+def browser() -> Iterator[Any]:
+    if not CHROMIUM.exists():
+        pytest.fail(
+            "Debian's chromium is missing: `make test` installs it (scripts/setup.sh --browser)"
+        )
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as pw:
+        b = pw.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
+        try:
+            yield b
+        finally:
+            b.close()
+
+
+@pytest.fixture
+def page(browser: Any) -> Iterator[Any]:
+    """A fresh context (empty cache and localStorage); console errors are collected."""
+    context = browser.new_context(viewport={"width": 1100, "height": 900})
+    pg = context.new_page()
+    pg.console_errors = []
+    pg.on("console", lambda m: pg.console_errors.append(m.text) if m.type == "error" else None)
+    pg.on("pageerror", lambda e: pg.console_errors.append(str(e)))
+    try:
+        yield pg
+    finally:
+        context.close()

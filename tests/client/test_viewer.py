@@ -1,0 +1,299 @@
+"""The viewer in a real browser (Debian's Chromium, SwiftShader) against a real server.
+
+Issue 6's tests: a non-empty first frame with its measurement hooks; the browser's pixels
+within 35 dB of the reference renderer's (``nerfhub render``'s code path) for a few
+views and two widths; the tolerance and fps target changing the variant fetched; the
+smoothness benchmark posting a report the server's LUT then uses; every error path
+showing its message.
+"""
+
+from __future__ import annotations
+
+import base64
+import json
+import urllib.request
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from nerfhub.cache.catalog import Catalogs
+from nerfhub.cache.store import BlobStore
+from nerfhub.offline.metrics import psnr
+from nerfhub.offline.render import SceneRenderer
+from nerfhub.offline.stored import load_variant
+
+pytestmark = [pytest.mark.browser, pytest.mark.slow]
+
+#: records every nerfhub event the page dispatches, from before any page script runs
+RECORD_EVENTS = """
+window.__nh = [];
+for (const name of ['nerfhub:first-frame', 'nerfhub:fps', 'nerfhub:benchmark', 'nerfhub:error']) {
+  window.addEventListener(name, (e) => window.__nh.push({name, detail: e.detail}));
+}
+"""
+FIRST_FRAME_TIMEOUT_MS = 120_000
+#: the agreement views are rendered at 3× the small scene's 40×40, so that a few GPU-vs-CPU
+#: edge pixels (float32 vs float64 rasterization) weigh as they would on a real canvas
+SCALE = 3
+
+
+def get_json(url: str, headers: dict[str, str] | None = None) -> Any:
+    req = urllib.request.Request(url, headers=headers or {})
+    with urllib.request.urlopen(req, timeout=30) as resp:
+        return json.load(resp)
+
+
+def open_viewer(page: Any, server: str, query: str) -> dict[str, Any]:
+    """Load ``/?QUERY``; the first-frame event's detail (fails on an error event)."""
+    page.add_init_script(RECORD_EVENTS)
+    page.goto(f"{server}/?{query}")
+    page.wait_for_function(
+        "window.__nh && window.__nh.some(e => e.name === 'nerfhub:first-frame' || "
+        "e.name === 'nerfhub:error')",
+        timeout=FIRST_FRAME_TIMEOUT_MS,
+    )
+    events = page.evaluate("window.__nh")
+    errors = [e for e in events if e["name"] == "nerfhub:error"]
+    assert not errors, errors
+    detail: dict[str, Any] = next(e for e in events if e["name"] == "nerfhub:first-frame")["detail"]
+    return detail
+
+
+def capture(page: Any) -> np.ndarray:
+    """The viewer's final frame as float RGB in [0, 1], rows top to bottom."""
+    shot = page.evaluate("async () => await window.nerfhub.capture()")
+    rgba = np.frombuffer(base64.b64decode(shot["rgba"]), np.uint8)
+    img = rgba.reshape(shot["height"], shot["width"], 4)
+    return img[..., :3].astype(np.float32) / 255.0
+
+
+def variants_of(store: Path, name: str = "small") -> dict[int, list[dict[str, Any]]]:
+    doc = Catalogs(BlobStore(store)).get(name).document
+    return {int(w): list(vs) for w, vs in doc["variants"].items()}
+
+
+def error_text(page: Any) -> str:
+    page.wait_for_selector("#error", state="visible", timeout=FIRST_FRAME_TIMEOUT_MS)
+    return str(page.inner_text("#error"))
+
+
+# -- a first frame, with its hooks -------------------------------------------------------------
+def test_viewer_renders_a_first_frame_with_its_hooks(page: Any, server: str) -> None:
+    detail = open_viewer(page, server, "scene=small&view=test:0&bench=off")
+    manifest = page.evaluate("window.nerfhub.manifest")
+    assert detail["variant"] == manifest["variant"]["id"]
+    assert detail["width"] == manifest["variant"]["width"]
+    assert detail["bytes"] == sum(a["size"] for a in manifest["assets"].values())
+    assert detail["latency_ms"] > 0
+    assert page.evaluate("performance.getEntriesByName('nerfhub:first-frame').length") == 1
+    img = capture(page)
+    assert img.shape[:2] == (40, 40)  # view= renders at the dataset camera's resolution
+    assert (img.min(axis=-1) < 0.9).mean() > 0.05  # something drawn on the white background
+    assert img.std() > 0.05
+    page.wait_for_function(
+        "window.__nh.some(e => e.name === 'nerfhub:fps' && e.detail.fps > 0)", timeout=20_000
+    )
+    for key in ("#variant", "#bytes", "#psnr", "#latency", "#device"):
+        assert page.inner_text(key).strip(), key
+    assert not page.console_errors, page.console_errors
+
+
+# -- the same pixels as the reference renderer ------------------------------------------------
+def _pick(store: Path) -> list[str]:
+    """A variant of the narrowest and of the widest width (the best of each)."""
+    fronts = variants_of(store)
+    widths = sorted(fronts)
+    return [max(fronts[w], key=lambda v: v["psnr_db"])["id"] for w in (widths[0], widths[-1])]
+
+
+@pytest.mark.parametrize("which", [0, 1], ids=["narrowest", "widest"])
+def test_browser_matches_the_reference_renderer(
+    browser: Any, server: str, viewer_store: Path, which: int
+) -> None:
+    vid = _pick(viewer_store)[which]
+    rep, _ = load_variant(viewer_store, "small", vid)
+    renderer = SceneRenderer.for_variant(rep, width=rep.widths[-1], bits=8)
+    frames = rep.frames_of("test")
+    scores = []
+    for index in (0, 3, 6):
+        context = browser.new_context()
+        page = context.new_page()
+        query = f"scene=small&variant={vid}&view=test:{index}&scale={SCALE}&bench=off"
+        try:
+            open_viewer(page, server, query)
+            got = capture(page)
+        finally:
+            context.close()
+        want = renderer.render(frames[index].camera.scaled(SCALE)).rgb
+        assert got.shape == want.shape
+        scores.append(psnr(got, want))
+    print(f"{vid}: browser vs reference PSNR per view {[round(s, 2) for s in scores]}")
+    assert min(scores) >= 35.0, scores
+
+
+# -- context changes the variant --------------------------------------------------------------
+def _asset_requests(page: Any) -> list[str]:
+    urls: list[str] = []
+    page.on("request", lambda r: urls.append(r.url) if "/assets/" in r.url else None)
+    return urls
+
+
+def test_tolerance_changes_the_variant_fetched(page: Any, server: str) -> None:
+    fetched = _asset_requests(page)
+    open_viewer(page, server, "scene=small&qtol=0&bench=off&size=64x64")
+    strict = page.evaluate("window.nerfhub.manifest")
+    assert {u.rsplit("/", 1)[1] for u in fetched} == {
+        a["sha256"] for a in strict["assets"].values()
+    }
+    fetched.clear()
+    page.fill("#qtol", "10")
+    page.dispatch_event("#qtol", "change")
+    page.wait_for_function(
+        f"window.nerfhub.manifest.variant.id !== {json.dumps(strict['variant']['id'])}",
+        timeout=FIRST_FRAME_TIMEOUT_MS,
+    )
+    loose = page.evaluate("window.nerfhub.manifest")
+    assert loose["context"]["quality_tolerance_db"] == 10
+    assert loose["variant"]["size_bytes"] < strict["variant"]["size_bytes"]
+    page.wait_for_function(
+        "window.__nh.filter(e => e.name === 'nerfhub:first-frame').length >= 2",
+        timeout=FIRST_FRAME_TIMEOUT_MS,
+    )
+    assert {a["sha256"] for a in loose["assets"].values()} <= {u.rsplit("/", 1)[1] for u in fetched}
+
+
+def test_fps_target_changes_the_variant_fetched(page: Any, server: str) -> None:
+    # A device whose LUT says: width 16 → 90 fps, widest → 20 fps.
+    widths = get_json(f"{server}/scenes")["scenes"][0]["widths"]
+    fps = {str(w): 90.0 - 70.0 * i / (len(widths) - 1) for i, w in enumerate(widths)}
+    body = json.dumps(
+        {"scene_type": "synthetic", "fps": fps, "duration_s": 10, "canvas": [800, 800]}
+    ).encode()
+    req = urllib.request.Request(
+        f"{server}/api/lut/fps-test-device",
+        data=body,
+        headers={"Content-Type": "application/json"},
+        method="POST",
+    )
+    with urllib.request.urlopen(req) as resp:
+        assert json.load(resp)["accepted"]
+    open_viewer(page, server, "scene=small&fps=15&device=fps-test-device&bench=off&size=64x64")
+    slow = page.evaluate("window.nerfhub.manifest")
+    assert slow["variant"]["width"] == widths[-1]
+    page.fill("#fps-target", "60")
+    page.dispatch_event("#fps-target", "change")
+    page.wait_for_function(
+        f"window.nerfhub.manifest.variant.width !== {widths[-1]}", timeout=FIRST_FRAME_TIMEOUT_MS
+    )
+    fast = page.evaluate("window.nerfhub.manifest")
+    assert fast["variant"]["width"] < widths[-1]
+    assert fast["decision"]["critical_width"] == fast["variant"]["width"]
+
+
+# -- the smoothness benchmark -----------------------------------------------------------------
+def test_benchmark_posts_a_report_the_lut_then_uses(page: Any, server: str) -> None:
+    device = "bench-test-device"
+    before = get_json(f"{server}/scenes/small", {"NeRF-Device-Class": device})
+    assert before["decision"]["benchmark_wanted"] is True
+    open_viewer(page, server, f"scene=small&device={device}&bench=on&benchsize=64x64&size=64x64")
+    page.wait_for_function("window.__nh.some(e => e.name === 'nerfhub:benchmark')", timeout=90_000)
+    done = next(e for e in page.evaluate("window.__nh") if e["name"] == "nerfhub:benchmark")
+    detail = done["detail"]
+    assert detail["device_class"] == device
+    assert detail["response"]["accepted"] is True, detail
+    report = detail["report"]
+    assert report["duration_s"] < 60
+    widths = get_json(f"{server}/scenes")["scenes"][0]["widths"]
+    assert set(report["fps"]) == {str(w) for w in widths}
+    assert all(f > 0 for f in report["fps"].values())
+    table = get_json(f"{server}/api/lut/{device}")["tables"]["synthetic"]
+    assert set(table) == set(report["fps"])
+    after = get_json(f"{server}/scenes/small", {"NeRF-Device-Class": device})
+    assert after["decision"]["benchmark_wanted"] is False
+    assert page.evaluate(f"localStorage.getItem('nerfhub.bench.{device}') !== null")
+
+
+# -- error paths ------------------------------------------------------------------------------
+def test_unknown_scene_shows_the_servers_message(page: Any, server: str) -> None:
+    page.goto(f"{server}/?scene=no-such-scene&bench=off")
+    text = error_text(page)
+    assert "404" in text
+    assert "no-such-scene" in text
+
+
+def test_server_error_shows_its_status(page: Any, server: str) -> None:
+    page.route(
+        "**/scenes/small*",
+        lambda route: route.fulfill(
+            status=503,
+            content_type="application/json",
+            body=json.dumps({"error": {"status": 503, "message": "origin unreachable"}}),
+        ),
+    )
+    page.goto(f"{server}/?scene=small&bench=off")
+    text = error_text(page)
+    assert "503" in text
+    assert "origin unreachable" in text
+
+
+def test_tampered_blob_fails_its_hash(page: Any, server: str) -> None:
+    def tamper(route: Any) -> None:
+        resp = route.fetch()
+        body = bytearray(resp.body())
+        body[len(body) // 2] ^= 0xFF
+        route.fulfill(response=resp, body=bytes(body))
+
+    page.route("**/assets/*", tamper)
+    page.goto(f"{server}/?scene=small&bench=off")
+    text = error_text(page).lower()
+    assert "sha256" in text or "hash" in text
+
+
+def test_undecodable_geometry_says_so(page: Any, server: str) -> None:
+    page.goto(f"{server}/?scene=broken&bench=off&size=64x64")
+    text = error_text(page).lower()
+    assert "geometry" in text or "draco" in text
+
+
+NO_WEBGL2 = """
+const original = HTMLCanvasElement.prototype.getContext;
+HTMLCanvasElement.prototype.getContext = function (kind, ...rest) {
+  if (kind === 'webgl2') return null;
+  return original.call(this, kind, ...rest);
+};
+"""
+NO_FLOAT_TARGETS = """
+const original = HTMLCanvasElement.prototype.getContext;
+HTMLCanvasElement.prototype.getContext = function (kind, ...rest) {
+  const gl = original.call(this, kind, ...rest);
+  if (gl && kind === 'webgl2' && !gl.__patched) {
+    const getExtension = gl.getExtension.bind(gl);
+    gl.getExtension = (name) => (name === 'EXT_color_buffer_float' ? null : getExtension(name));
+    const getSupported = gl.getSupportedExtensions.bind(gl);
+    gl.getSupportedExtensions = () => getSupported().filter((n) => n !== 'EXT_color_buffer_float');
+    gl.__patched = true;
+  }
+  return gl;
+};
+"""
+
+
+@pytest.mark.parametrize(
+    ("script", "words"),
+    [(NO_WEBGL2, ("webgl2", "webgl 2")), (NO_FLOAT_TARGETS, ("float",))],
+    ids=["no-webgl2", "no-float-render-targets"],
+)
+def test_missing_gpu_features_are_explained(
+    page: Any, server: str, script: str, words: tuple[str, ...]
+) -> None:
+    page.add_init_script(script)
+    page.goto(f"{server}/?scene=small&bench=off")
+    text = error_text(page).lower()
+    assert any(w in text for w in words), text
+
+
+def test_no_scene_lists_the_scenes(page: Any, server: str) -> None:
+    page.goto(f"{server}/")
+    page.wait_for_selector("a[href*='scene=small']", timeout=30_000)
