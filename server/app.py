@@ -287,7 +287,9 @@ async def handle_viewer(request: web.Request) -> web.StreamResponse:
 # -- the application ------------------------------------------------------------------------
 def _make_source(settings: Settings, metrics: Metrics) -> Source:
     if settings.store is not None:
-        return OriginSource(settings.store, ttl=settings.catalog_ttl_s)
+        return OriginSource(
+            settings.store, ttl=settings.catalog_ttl_s, small_blob=settings.inline_blob_bytes
+        )
     return EdgeSource(settings, metrics)
 
 

@@ -9,7 +9,7 @@ store's (or the edge cache's) file â€” zero-copy where the transport allows it â
 from __future__ import annotations
 
 import asyncio
-from typing import IO
+from typing import IO, Any
 
 from aiohttp import web
 
@@ -22,7 +22,7 @@ from nerfhub.server.conditional import (
 )
 from nerfhub.server.edge import EdgeSource, Fill
 from nerfhub.server.metrics import Metrics
-from nerfhub.server.origin import BlobFile, Source
+from nerfhub.server.origin import BlobFile, Source, sniff_media_type
 from nerfhub.server.ranges import (
     make_boundary,
     multipart_content_type,
@@ -34,20 +34,6 @@ from nerfhub.server.ranges import (
 #: headers a browser script may read from a blob response (FACTS: CORS exposes nothing
 #: beyond the safelisted ones unless told)
 EXPOSE = "Content-Range, Content-Length, ETag, Repr-Digest, Accept-Ranges"
-
-_MAGIC = (
-    (b"\x89PNG\r\n\x1a\n", "image/png"),
-    (b"DRACO", "application/vnd.google.draco"),
-    (b"{", "application/json"),
-)
-
-
-def sniff_media_type(head: bytes) -> str:
-    """The media type of a blob from its first bytes (blobs carry no metadata)."""
-    for magic, media in _MAGIC:
-        if head.startswith(magic):
-            return media
-    return "application/octet-stream"
 
 
 def cors(headers: dict[str, str]) -> dict[str, str]:
@@ -106,12 +92,16 @@ async def serve_blob(request: web.Request, blob: BlobFile, metrics: Metrics) -> 
             return web.Response(status=412, body=body, headers=headers)
         return web.Response(status=304, headers=headers)
 
+    headers["Repr-Digest"] = parse_repr_digest_value(blob.sha256)
+    if blob.data is not None:
+        return _from_memory(request, blob, blob.data, decision, headers, status, metrics)
     loop = asyncio.get_running_loop()
     fobj = await loop.run_in_executor(None, _open, blob.path)
     try:
-        head = await loop.run_in_executor(None, _pread, fobj, 0, 8)
-        media = sniff_media_type(head)
-        headers["Repr-Digest"] = parse_repr_digest_value(blob.sha256)
+        if blob.media_type:
+            media = blob.media_type
+        else:
+            media = sniff_media_type(await loop.run_in_executor(None, _pread, fobj, 0, 8))
         resp = web.StreamResponse(status=status, headers=headers)
         if status == 206 and decision.multipart:
             boundary = make_boundary()
@@ -202,6 +192,34 @@ async def stream_fill(
     return resp
 
 
+def _from_memory(
+    request: web.Request,
+    blob: BlobFile,
+    data: bytes,
+    decision: Any,
+    headers: dict[str, str],
+    status: int,
+    metrics: Metrics,
+) -> web.Response:
+    """The same answer as the sendfile path, for a small blob held in memory."""
+    media = blob.media_type or sniff_media_type(data[:8])
+    if status == 206 and decision.multipart:
+        boundary = make_boundary()
+        chunks = []
+        for part_head, (start, end) in multipart_parts(decision.ranges, blob.size, media, boundary):
+            chunks += [part_head, data[start : end + 1]]
+        body = b"".join([*chunks, multipart_trailer(boundary)])
+        headers["Content-Type"] = multipart_content_type(boundary)
+    else:
+        start, end = decision.ranges[0] if status == 206 else (0, blob.size - 1)
+        body = data[start : end + 1] if status == 206 else data
+        headers["Content-Type"] = media
+    metrics.inc(
+        "nerfhub_response_bytes_total", len(body) if request.method != "HEAD" else 0, route="assets"
+    )
+    return web.Response(status=status, body=body, headers=headers)
+
+
 async def handle_asset(request: web.Request) -> web.StreamResponse:
     from nerfhub.server.app import METRICS, SOURCE
 
@@ -220,7 +238,10 @@ async def handle_asset(request: web.Request) -> web.StreamResponse:
         blob = await source.blob(sha)
         try:
             return await serve_blob(request, blob, metrics)
-        except FileNotFoundError:  # evicted between the lookup and the open (edge mode)
+        except FileNotFoundError:  # evicted (edge) or swept (origin) since the lookup
+            forget = getattr(source, "forget", None)
+            if callable(forget):
+                forget(blob.sha256)
             if attempt == 2:
                 raise
     raise AssertionError("unreachable")

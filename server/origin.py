@@ -10,6 +10,7 @@ from __future__ import annotations
 import asyncio
 import os
 import time
+from collections import OrderedDict
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -38,6 +39,74 @@ class BlobFile:
     sha256: str
     path: Path
     size: int
+    #: sniffed from the first bytes ("" = not known yet: the server sniffs on open)
+    media_type: str = ""
+    #: the whole blob in memory, for small blobs (answered without touching the disk)
+    data: bytes | None = None
+
+
+#: blobs up to this size are kept in memory by the origin (MLPs, small textures): a request
+#: for one then costs no disk I/O at all (the 2 KiB benchmark path)
+SMALL_BLOB = 64 * 1024
+#: the origin's in-memory index: entries, and bytes of small blobs held
+INDEX_ENTRIES = 65_536
+INDEX_BYTES = 64 * 1024 * 1024
+
+_MAGIC = (
+    (b"\x89PNG\r\n\x1a\n", "image/png"),
+    (b"DRACO", "application/vnd.google.draco"),
+    (b"{", "application/json"),
+)
+
+
+def sniff_media_type(head: bytes) -> str:
+    """The media type of a blob from its first bytes (blobs carry no metadata)."""
+    for magic, media in _MAGIC:
+        if head.startswith(magic):
+            return media
+    return "application/octet-stream"
+
+
+def describe(sha: str, path: Path, small: int = SMALL_BLOB) -> BlobFile:
+    """``path``'s size, media type and, when at most ``small`` bytes, its bytes (blocking:
+    run off-loop)."""
+    with open(path, "rb") as fh:
+        size = os.fstat(fh.fileno()).st_size
+        if size <= small:
+            data = fh.read()
+            return BlobFile(sha, path, len(data), sniff_media_type(data[:8]), data)
+        return BlobFile(sha, path, size, sniff_media_type(fh.read(8)))
+
+
+class BlobIndex:
+    """What the origin learned of its immutable blobs: an LRU of :class:`BlobFile`, small
+    ones with their bytes. A content-addressed blob never changes, so an entry stays true
+    until the blob is removed (``forget``, called when its file has gone)."""
+
+    def __init__(self, entries: int = INDEX_ENTRIES, budget: int = INDEX_BYTES) -> None:
+        self.entries = entries
+        self.budget = budget
+        self.held = 0
+        self._lru: OrderedDict[str, BlobFile] = OrderedDict()
+
+    def get(self, sha: str) -> BlobFile | None:
+        blob = self._lru.get(sha)
+        if blob is not None:
+            self._lru.move_to_end(sha)
+        return blob
+
+    def put(self, blob: BlobFile) -> None:
+        self.forget(blob.sha256)
+        self._lru[blob.sha256] = blob
+        self.held += len(blob.data or b"")
+        while len(self._lru) > self.entries or self.held > self.budget:
+            _, old = self._lru.popitem(last=False)
+            self.held -= len(old.data or b"")
+
+    def forget(self, sha: str) -> None:
+        old = self._lru.pop(sha, None)
+        if old is not None:
+            self.held -= len(old.data or b"")
 
 
 class Source(Protocol):
@@ -57,11 +126,15 @@ class Source(Protocol):
 
 
 class OriginSource:
-    def __init__(self, store: Path, *, ttl: float = 2.0) -> None:
+    def __init__(self, store: Path, *, ttl: float = 2.0, small_blob: int = SMALL_BLOB) -> None:
         self.store = BlobStore(store)
         self.catalogs = Catalogs(self.store)
         self.luts = LUTStore(store)
         self.ttl = ttl
+        self.index = BlobIndex()
+        self.small_blob = small_blob
+        # device class -> (checked at, table)
+        self._luts: dict[str, tuple[float, dict[str, dict[int, float]]]] = {}
         # name -> (ref stat key, checked at, catalog)
         self._cache: dict[str, tuple[tuple[int, int], float, SceneCatalog]] = {}
 
@@ -97,27 +170,44 @@ class OriginSource:
         return cat
 
     def _blob(self, sha: str) -> BlobFile:
-        path = self.store.path(sha)  # BlobNotFound (404)
-        return BlobFile(sha, path, path.stat().st_size)
+        return describe(sha, self.store.path(sha), self.small_blob)  # BlobNotFound (404)
 
     async def blob(self, sha256: str) -> BlobFile:
         sha = check_sha256(sha256)
+        known = self.index.get(sha)
+        if known is not None:
+            return known
         loop = asyncio.get_running_loop()
         try:
-            return await loop.run_in_executor(None, self._blob, sha)
+            blob = await loop.run_in_executor(None, self._blob, sha)
         except FileNotFoundError:
             raise BlobNotFound(sha) from None
+        self.index.put(blob)
+        return blob
+
+    def forget(self, sha256: str) -> None:
+        """Drop what the index knows of a blob whose file has gone (a store sweep)."""
+        self.index.forget(sha256)
 
     async def lut(self, device_class: str | None) -> Mapping[str, Mapping[int, float]] | None:
         if device_class is None:
             return None
+        now = time.monotonic()
+        cached = self._luts.get(device_class)
+        if cached is not None and now - cached[0] < self.ttl:
+            return cached[1] or None
         loop = asyncio.get_running_loop()
         table = await loop.run_in_executor(None, self.luts.table, device_class)
+        if len(self._luts) > 4096:
+            self._luts.clear()
+        self._luts[device_class] = (now, table)
         return table or None
 
     async def add_report(self, report: LUTReport, client: str | None = None) -> LUTUpdate:
         loop = asyncio.get_running_loop()
-        return await loop.run_in_executor(None, self.luts.add, report)
+        update = await loop.run_in_executor(None, self.luts.add, report)
+        self._luts.pop(report.device_class, None)  # the next manifest sees the new medians
+        return update
 
     async def close(self) -> None:
         return None

@@ -47,6 +47,8 @@ class Settings:
     origin_token: str | None = None
     #: edge mode: seconds to wait for the origin per request
     origin_timeout_s: float = 30.0
+    #: origin mode: blobs up to this many bytes are answered from memory (0: always sendfile)
+    inline_blob_bytes: int = 64 * 1024
     #: LUT reports accepted per client address per minute
     lut_reports_per_minute: int = 6
     access_log: bool = True

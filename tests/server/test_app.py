@@ -7,6 +7,7 @@ import asyncio
 import email
 import json
 import time
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -15,6 +16,7 @@ import pytest
 from nerfhub.cache.catalog import Catalogs
 from nerfhub.cache.store import BlobStore
 from nerfhub.errors import InputError
+from nerfhub.server.app import create_app
 from nerfhub.server.settings import Settings
 from tests.server.conftest import TOKEN
 from tests.server.test_conditional import CASES, Case
@@ -100,8 +102,16 @@ def _parse_multipart(content_type: str, body: bytes) -> list[tuple[str, bytes]]:
 SERVED = [c for c in CASES if c.method in ("GET", "HEAD")]
 
 
+@pytest.fixture(params=["memory", "sendfile"])
+async def blob_client(request: Any, aiohttp_client: Any, settings: Settings) -> Any:
+    """The origin answering small blobs from memory, and with every blob sendfile'd."""
+    inline = 64 * 1024 if request.param == "memory" else 0
+    return await aiohttp_client(create_app(replace(settings, inline_blob_bytes=inline)))
+
+
 @pytest.mark.parametrize("case", SERVED, ids=[c.name for c in SERVED])
-async def test_assets_follow_rfc9110(client: Any, case: Case) -> None:
+async def test_assets_follow_rfc9110(blob_client: Any, case: Case) -> None:
+    client = blob_client
     sha = case.etag.strip('"')
     resp = await client.request(case.method, f"/assets/{sha}", headers=case.headers)
     assert resp.status == case.status, case.name
@@ -288,3 +298,15 @@ async def test_cameras_of_the_current_catalog(client: Any) -> None:
     assert again.status == 304
     assert (await client.get("/scenes/nope/cameras")).status == 404
     assert (await client.get("/scenes/demo/cameras?x=1")).status == 400
+
+
+async def test_a_blob_removed_from_the_store_is_404_not_500(
+    aiohttp_client: Any, settings: Settings, store: Path
+) -> None:
+    client = await aiohttp_client(create_app(replace(settings, inline_blob_bytes=0)))
+    sha = BlobStore(store).put(b"swept soon" * 100)
+    assert (await client.get(f"/assets/{sha}")).status == 200  # now in the origin's index
+    BlobStore(store).path(sha).unlink()
+    resp = await client.get(f"/assets/{sha}")
+    assert resp.status == 404
+    assert "error" in await resp.json()
