@@ -108,8 +108,11 @@ def server(viewer_store: Path, tmp_path_factory: pytest.TempPathFactory) -> Iter
         log.close()
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture(scope="module")
 def browser() -> Iterator[Any]:
+    """Chromium, for one test module at a time: Playwright's sync API runs an event loop
+    in this thread while it is started, which the asyncio tests that follow must not
+    find still running."""
     if not CHROMIUM.exists():
         pytest.fail(
             "Debian's chromium is missing: `make test` installs it (scripts/setup.sh --browser)"
