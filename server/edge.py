@@ -53,7 +53,7 @@ from nerfhub.cache.store import BlobNotFound, check_sha256
 from nerfhub.errors import InputError, NerfhubError
 from nerfhub.server.metrics import Metrics
 from nerfhub.server.negotiate import prepare
-from nerfhub.server.origin import BlobFile, SceneCatalog
+from nerfhub.server.origin import BlobFile, SceneCatalog, describe
 from nerfhub.server.settings import Settings
 
 log = logging.getLogger("nerfhub.server.edge")
@@ -154,6 +154,17 @@ def _sha256_file(path: Path) -> str:
     return h.hexdigest()
 
 
+def _read_verified(sha: str, path: Path) -> BlobFile | None:
+    """``path`` described like the origin does (media type; bytes when small), or None if
+    its content does not hash to ``sha``."""
+    blob = describe(sha, path)
+    if blob.data is not None:
+        ok = hashlib.sha256(blob.data).hexdigest() == sha
+    else:
+        ok = _sha256_file(path) == sha
+    return blob if ok else None
+
+
 def _write_chunk(fh: IO[bytes], h: Any, chunk: bytes) -> None:
     h.update(chunk)  # hashlib releases the GIL on large buffers
     fh.write(chunk)
@@ -195,8 +206,9 @@ class EdgeSource:
         )
         self.fills: dict[str, Fill] = {}
         self.tasks: set[asyncio.Task[Any]] = set()
-        # sha -> [path, stat signature, last LRU touch] of cache files verified since start
-        self.verified: dict[str, tuple[Path, tuple[int, int, int, int], float]] = {}
+        # sha -> (blob, stat signature, last LRU touch) of cache files verified since start;
+        # small blobs carry their verified bytes, so a hit on one reads no file
+        self.verified: dict[str, tuple[BlobFile, tuple[int, int, int, int], float]] = {}
         self.missing: dict[str, float] = {}
         self.catalogs: dict[str, _Remote] = {}
         self.names: _Remote | None = None
@@ -453,7 +465,8 @@ class EdgeSource:
         """The verified cache file of ``sha``, or None (a miss; a tampered file is dropped)."""
         known = self.verified.get(sha)
         if known is not None:
-            path, sig, touched = known
+            blob, sig, touched = known
+            path = blob.path
             try:
                 st = path.stat()
             except FileNotFoundError:
@@ -463,13 +476,13 @@ class EdgeSource:
                 if now - touched > TOUCH_INTERVAL_S:
                     # diskcache moves an entry up the LRU order on ``get``; hits answered
                     # from this index do that at most once a second per blob
-                    self.verified[sha] = (path, sig, now)
+                    self.verified[sha] = (blob, sig, now)
                     touch = self.cache.get(sha, default=None, read=True, retry=True)
                     if touch is None:  # evicted between the stat and now
                         self.verified.pop(sha, None)
                         return None
                     touch.close()
-                return BlobFile(sha, path, st.st_size)
+                return blob
             self.verified.pop(sha, None)
         try:
             handle = self.cache.get(sha, default=None, read=True, retry=True)
@@ -480,13 +493,14 @@ class EdgeSource:
         with handle:
             path = Path(handle.name)
             st = os.fstat(handle.fileno())
-        if st.st_size and _sha256_file(path) != sha:
+        checked = _read_verified(sha, path)
+        if checked is None:
             self.counts["corrupt_detected"] += 1
             log.error("cached blob %s does not match its sha256; dropped, fetching again", sha)
             self.cache.delete(sha, retry=True)
             return None
-        self.verified[sha] = (path, _signature(st), time.monotonic())
-        return BlobFile(sha, path, st.st_size)
+        self.verified[sha] = (checked, _signature(st), time.monotonic())
+        return checked
 
     async def cached(self, sha256: str) -> BlobFile | None:
         sha = check_sha256(sha256)
@@ -595,8 +609,10 @@ class EdgeSource:
         with handle:
             path = Path(handle.name)
             st = os.fstat(handle.fileno())
-        self.verified[fill.sha256] = (path, _signature(st), time.monotonic())
-        return BlobFile(fill.sha256, path, st.st_size)
+        # the bytes were hashed as they arrived; this only reads what a hit needs
+        blob = describe(fill.sha256, path)
+        self.verified[fill.sha256] = (blob, _signature(st), time.monotonic())
+        return blob
 
     @staticmethod
     def _drop_partial(fill: Fill) -> None:

@@ -87,7 +87,7 @@ async def kept(client: Any, sha: str) -> Path:
     source = source_of(client)
     for _ in range(500):
         if sha in source.verified and sha not in source.fills:
-            return source.verified[sha][0]
+            return source.verified[sha][0].path
         await asyncio.sleep(0.01)
     raise AssertionError(f"{sha} was never kept")
 
