@@ -1,6 +1,6 @@
 # The two commands of the README's quick start are `make demo` and `make test`; each sets
 # up what it needs by itself (scripts/setup.sh is idempotent and quick when nothing changed).
-.PHONY: setup demo test lint typecheck unit bench bench-renderer bench-training bench-profile bench-negotiation bench-server clean
+.PHONY: setup demo test lint typecheck unit bench bench-renderer bench-training bench-profile bench-negotiation bench-server bench-e2e clean
 
 VENV := .venv/bin
 
@@ -42,7 +42,26 @@ bench-server: setup
 	scripts/bench-setup.sh
 	$(VENV)/python benchmarks/bench_server.py
 
-bench: bench-renderer bench-training bench-profile bench-negotiation bench-server
+# The end-to-end evaluation (issue 7) serves stores built by `nerfhub build` at the default
+# preset into benchmarks/stores/ (once; about 20 min each on 2 cores, resumed if
+# interrupted), then drives Chromium: docs/results/e2e.md.
+SHARED := ../shared/data
+STORES := benchmarks/stores
+E2E_OUT := benchmarks/results/e2e
+
+$(STORES)/lego/catalogs/lego.json:
+	$(VENV)/nerfhub build $(SHARED)/nerf_synthetic/lego --store $(STORES)/lego --name lego --preset default
+
+$(STORES)/fern/catalogs/fern.json:
+	$(VENV)/nerfhub build $(SHARED)/nerf_llff_data/fern --store $(STORES)/fern --name fern --preset default
+
+bench-e2e: setup $(STORES)/lego/catalogs/lego.json $(STORES)/fern/catalogs/fern.json
+	@scripts/setup.sh --browser
+	$(VENV)/nerfhub bench e2e --out $(E2E_OUT) --store $(STORES)/lego --scene lego --store $(STORES)/fern --scene fern
+	mkdir -p docs/results
+	cp $(E2E_OUT)/e2e.md $(E2E_OUT)/*.png docs/results/
+
+bench: bench-renderer bench-training bench-profile bench-negotiation bench-server bench-e2e
 
 clean:
 	rm -rf .venv client/node_modules .pytest_cache .mypy_cache .ruff_cache

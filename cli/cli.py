@@ -372,6 +372,55 @@ def build_parser() -> argparse.ArgumentParser:
     add_serve_parser(sub)
     sub.choices["serve"].set_defaults(func=_handler("nerfhub.server.commands", "cmd_serve"))
 
+    # -- bench --------------------------------------------------------------------------
+    bench = sub.add_parser("bench", help="evaluation harnesses (end to end in a browser)")
+    bench_sub = bench.add_subparsers(dest="bench_command", metavar="SUBCOMMAND", required=True)
+    e2e = bench_sub.add_parser(
+        "e2e",
+        help="nerfhub vs the MobileNeRF baseline in Chromium over throttled networks",
+        description=(
+            "Serve each --store, load the viewer in Debian's Chromium (a fresh context per "
+            "load, network throttled through the DevTools protocol) negotiated and pinned "
+            "to the baseline, and record latency (and its parts), bytes, PSNR/SSIM and fps "
+            "per context, network and device class (this browser, measured; LUT files, "
+            "simulated). Writes OUT/e2e.json, OUT/e2e.md and PNG plots (issue 7)."
+        ),
+        formatter_class=fmt,
+    )
+    e2e.add_argument("--out", type=Path, required=True, metavar="DIR")
+    e2e.add_argument(
+        "--store",
+        type=Path,
+        action="append",
+        default=None,
+        metavar="STORE",
+        help="a store to serve (repeat, paired with --scene; one store may hold every scene)",
+    )
+    e2e.add_argument(
+        "--scene", action="append", default=None, metavar="NAME", help="scene name (repeat)"
+    )
+    e2e.add_argument(
+        "--quick",
+        action="store_true",
+        help="CI mode: two contexts, one network (550 unless --networks), one repetition",
+    )
+    e2e.add_argument("--reps", type=_positive_int, default=5, help="repetitions (default 5)")
+    e2e.add_argument(
+        "--networks",
+        default=None,
+        metavar="LIST",
+        help="comma-separated of 550, 220, 50, 10, paper (default: all; --quick: 550)",
+    )
+    e2e.add_argument(
+        "--devices",
+        type=Path,
+        nargs="*",
+        default=None,
+        metavar="FILE",
+        help="simulated device LUT files (default: benchmarks/devices/*.json)",
+    )
+    e2e.set_defaults(func=_handler("nerfhub.offline.bench_e2e", "cmd_bench_e2e"))
+
     # -- export -------------------------------------------------------------------------
     export = sub.add_parser(
         "export",

@@ -43,6 +43,7 @@ const state = {
   emaMs: null,
   lastFrameEnd: null,
   lastFpsEvent: 0,
+  stretchOpen: false, // a continuous stretch rendered, its last fps reading not sent yet
   benchRunning: null,
   failed: false,
 };
@@ -89,11 +90,17 @@ function frame() {
   if (state.benchRunning || !state.deferred || !state.camera || !state.mlp) return;
   const now = performance.now();
   const cont = continuous(now);
-  if (!state.dirty && !cont) { state.lastFrameEnd = null; return; }
+  if (!state.dirty && !cont) {
+    // the stretch ended between two frames (the last one finished just before its end)
+    state.lastFrameEnd = null;
+    endStretch();
+    return;
+  }
   state.dirty = false;
   try {
     state.deferred.render(state.camera);
     if (cont) {
+      state.stretchOpen = true;
       state.deferred.sync(); // measure honest frame times: wait for the frame to finish
       const end = performance.now();
       if (state.lastFrameEnd !== null) {
@@ -118,10 +125,16 @@ function frame() {
   if (continuous(performance.now()) || state.dirty) {
     schedule();
   } else if (cont) {
-    // the continuous stretch (fps window or interaction) just ended: last reading
-    if (state.fps !== null) emit('nerfhub:fps', { fps: state.fps });
-    maybeAutoBenchmark();
+    endStretch();
   }
+}
+
+// the continuous stretch (fps window or interaction) just ended: the last reading, once
+function endStretch() {
+  if (!state.stretchOpen) return;
+  state.stretchOpen = false;
+  if (state.fps !== null) emit('nerfhub:fps', { fps: state.fps });
+  maybeAutoBenchmark();
 }
 
 // -- loading ----------------------------------------------------------------------------
@@ -187,6 +200,7 @@ async function load({ pinned = null, initial = false } = {}) {
   state.failed = false;
   ui.loadStatus('asking the server for a variant…');
   const manifest = await fetchManifest(state.scene, { ...context(), variant: pinned });
+  const tManifest = performance.now();
   if (seq !== state.loadSeq) return;
   const sameVariant = !initial && state.installed === manifest.variant.id;
   state.manifest = manifest;
@@ -200,6 +214,7 @@ async function load({ pinned = null, initial = false } = {}) {
     loadCameras(),
     fetchAssets(manifest, (got, total) => { if (seq === state.loadSeq && !state.failed) ui.showLoad(got, total); }),
   ]);
+  const tFetched = performance.now();
   if (seq !== state.loadSeq) return;
   ui.loadStatus('decoding…');
   const [geometry, img0, img1] = await Promise.all([
@@ -218,6 +233,7 @@ async function load({ pinned = null, initial = false } = {}) {
     atlasSize: [img0.width, img0.height],
     mlp,
   });
+  const tDecoded = performance.now();
   state.mlp = mlp;
   state.installed = manifest.variant.id;
   state.bytes = bytes;
@@ -243,7 +259,15 @@ async function load({ pinned = null, initial = false } = {}) {
   state.deferred.sync();
   const latency = performance.now() - t0;
   ui.setText('latency', `${Math.round(latency)} ms`, latency.toFixed(1));
-  const detail = { latency_ms: latency, bytes, variant: manifest.variant.id, width: state.deferred.width };
+  // the parts of the latency (they sum to latency_ms): manifest request, blob download
+  // (with the camera list, in parallel), decoding + GPU upload, the first frame drawn
+  const parts = {
+    manifest_ms: tManifest - t0,
+    download_ms: tFetched - tManifest,
+    decode_ms: tDecoded - tFetched,
+    render_ms: latency - (tDecoded - t0),
+  };
+  const detail = { latency_ms: latency, bytes, variant: manifest.variant.id, width: state.deferred.width, parts };
   document.body.classList.remove('no-frame');
   performance.mark('nerfhub:first-frame');
   emit('nerfhub:first-frame', detail);

@@ -1,0 +1,69 @@
+"""``nerfhub bench e2e --quick`` end to end (issue 7): its own server and Chromium on the
+small trained store, then the structure of e2e.json, positive latencies and bytes, the
+headline, the plots and the report."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+pytestmark = [pytest.mark.browser, pytest.mark.slow]
+
+
+@pytest.mark.timeout(600)
+def test_quick_mode_runs_end_to_end(viewer_store: Path, tmp_path: Path) -> None:
+    out = tmp_path / "e2e"
+    cmd = [sys.executable, "-m", "nerfhub", "bench", "e2e", "--quick"]
+    cmd += ["--store", str(viewer_store), "--scene", "small", "--out", str(out)]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=540, check=False)
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    doc = json.loads((out / "e2e.json").read_text())
+    assert doc["quick"] is True
+    assert doc["reps"] == 1
+    devices = {d["id"]: d for d in doc["devices"]}
+    assert devices["this-browser"]["simulated"] is False
+    assert any(d["simulated"] and d["source"] for d in devices.values())
+
+    (scene,) = doc["scenes"]
+    assert scene["name"] == "small"
+    assert list(scene["networks"]) == ["550"]
+    kinds = {ld["kind"] for ld in scene["loads"]}
+    assert kinds == {"negotiated", "pinned"}
+    for ld in scene["loads"]:
+        assert ld["latency_ms"] > 0
+        assert ld["bytes"] > 0
+        assert ld["network_ms"] is not None
+        assert ld["network_ms"] > 0
+        assert set(ld["parts"]) == {"manifest_ms", "download_ms", "decode_ms", "render_ms"}
+        assert sum(ld["parts"].values()) == pytest.approx(ld["latency_ms"], abs=1.0)
+        assert ld["fps"] is not None
+        assert ld["fps"] > 0
+        assert ld["psnr_ref_db"] > 10
+        assert 0 < ld["ssim_ref"] <= 1
+        assert not ld["console_errors"], ld["console_errors"]
+    contexts = {p["context"] for p in scene["points"]}
+    assert contexts == {"default", "tol-2"}
+    for p in scene["points"]:
+        for tag in ("nerfhub", "baseline"):
+            assert p[tag]["latency_ms"]["median"] > 0, p
+            assert p[tag]["bytes"]["median"] > 0, p
+    # a simulated device takes its render time from its LUT
+    sim = next(p for p in scene["points"] if p["simulated"])
+    lut = sim["nerfhub"]["render_ms"]["median"]
+    assert lut == pytest.approx(1000.0 / sim["nerfhub"]["fps"]["median"])
+
+    head = doc["headline"]["small"]["550"]
+    assert set(head) >= {"latency_reduction", "psnr_drop_db", "fps", "baseline_fps", "device"}
+    assert head["latency_reduction"] is not None
+    assert head["fps"] > 0
+    assert head["baseline_fps"] > 0
+    for plot in scene["plots"]:
+        assert (out / plot).stat().st_size > 1000
+    md = (out / "e2e.md").read_text()
+    assert "Headline" in md
+    assert "simulated" in md
+    assert "nerfhub bench e2e --quick" in md
