@@ -92,6 +92,8 @@ def run_scene(scene: str, store: Path, runs: Path | None, workers: int) -> dict[
     exact_s = time.perf_counter() - t0
     search = json.loads((prof / "search.json").read_text())
     exact = json.loads((prof / "exact.json").read_text())
+    for report in (search, exact):
+        report.pop("plots", None)  # machine paths; the copies beside the doc are below
     plots = {}
     for name in ("fronts", "indicators"):
         dest = DOC.parent / f"profiling-{scene}-{name}.png"

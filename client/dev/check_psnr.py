@@ -24,16 +24,7 @@ import numpy as np
 from PIL import Image
 from playwright.sync_api import sync_playwright
 
-CHROMIUM_ARGS = [
-    "--headless",
-    "--no-sandbox",
-    "--enable-unsafe-swiftshader",
-    "--use-angle=swiftshader",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--disable-sync",
-    "--no-first-run",
-]
+from nerfhub.offline.bench_e2e import CHROMIUM_ARGS  # FACTS: SwiftShader flags
 
 
 def psnr(a: np.ndarray, b: np.ndarray) -> float:

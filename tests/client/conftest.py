@@ -24,24 +24,13 @@ import pytest
 
 from nerfhub.cache.catalog import Catalogs
 from nerfhub.cache.store import BlobStore
+from nerfhub.offline.bench_e2e import CHROMIUM, CHROMIUM_ARGS
 from nerfhub.offline.build import profile_stored, scene_work
 from nerfhub.offline.profile import ProfileConfig
 from nerfhub.offline.search import SearchConfig
 from nerfhub.offline.train import train_scene
 from tests.offline.training_fixtures import small_config, small_scene
 
-CHROMIUM = Path("/usr/bin/chromium")
-#: FACTS: headless WebGL2 with float render targets through SwiftShader
-CHROMIUM_ARGS = [
-    "--headless",
-    "--no-sandbox",
-    "--enable-unsafe-swiftshader",
-    "--use-angle=swiftshader",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--disable-sync",
-    "--no-first-run",
-]
 TOKEN = "browser-test-admin-token-0123"
 PROFILE = ProfileConfig(search=SearchConfig(pop_size=20, max_generations=4), views=3, workers=1)
 
