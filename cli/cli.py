@@ -255,7 +255,11 @@ def build_parser() -> argparse.ArgumentParser:
         dest="overrides",
         help="override one setting, e.g. --set field.fine_steps=3000 (repeatable)",
     )
-    train.add_argument("--restart", action="store_true", help="discard checkpoints in OUT/work")
+    train.add_argument(
+        "--restart",
+        action="store_true",
+        help="discard the checkpoints (the work folder inside OUT)",
+    )
     train.set_defaults(func=_handler("nerfhub.offline.commands", "cmd_train"))
 
     # -- build / profile ----------------------------------------------------------------
@@ -319,8 +323,8 @@ def build_parser() -> argparse.ArgumentParser:
             "(paper §3.3: quality vs the highest-quality render on sampled training views, "
             "size of PNG textures + Draco geometry + MLP), encode the Pareto variants and "
             "the baseline into STORE as content-addressed blobs and publish the scene's "
-            "catalog. Work files live in STORE/work/NAME; rerunning after a crash or Ctrl-C "
-            "resumes (training from checkpoints, profiling from its memo)."
+            "catalog. Work files live in the folder work/NAME of STORE; rerunning after a "
+            "crash or Ctrl-C resumes (training from checkpoints, profiling from its memo)."
         ),
         epilog="Settings for --set (SECTION.FIELD=VALUE):\n" + _settings_help(),
         formatter_class=fmt,

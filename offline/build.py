@@ -1,7 +1,7 @@
 """The whole offline chain for one scene: train → bake → fine-tune → profile → store.
 
-``nerfhub build`` (DESIGN §4). Everything lives under the store's work area
-``STORE/work/NAME/``: ``train/`` (the training run: model, baseline, checkpoints; resumable)
+``nerfhub build`` (DESIGN §4). Everything lives in the scene's work folder, ``work/NAME/``
+inside the store: ``train/`` (the training run: model, baseline, checkpoints; resumable)
 and ``profile/`` (the evaluation memo, G-buffers, plots, the last report). Each stage
 resumes after a crash or Ctrl-C: training from its checkpoints, profiling from its memo;
 the catalog is published last, atomically.

@@ -29,7 +29,7 @@ from nerfhub.server.edge import GENERATION_HEADER, EdgeSource, NotInEdgeMode, ch
 from nerfhub.server.errors import errors_middleware
 from nerfhub.server.metrics import HELP, Metrics
 from nerfhub.server.origin import OriginSource, Source
-from nerfhub.server.scenes import handle_cameras, handle_scene, handle_scene_list
+from nerfhub.server.scenes import handle_cameras, handle_scene, handle_scene_list, published
 from nerfhub.server.settings import MAX_BODY_BYTES, Settings
 
 log = logging.getLogger("nerfhub.server")
@@ -189,14 +189,10 @@ async def handle_catalog_list(request: web.Request) -> web.Response:
     """``GET /catalogs``: every published scene with its catalog's sha256 and generation."""
     if request.query:
         raise InputError("GET /catalogs takes no query parameters")
-    source = request.app[SOURCE]
-    out = []
-    for name in await source.scene_names():
-        try:
-            cat = await source.catalog(name)
-        except InputError:
-            continue
-        out.append({"name": name, "sha256": cat.sha256, "generation": cat.generation})
+    out = [
+        {"name": name, "sha256": cat.sha256, "generation": cat.generation}
+        async for name, cat in published(request.app[SOURCE])
+    ]
     return web.json_response({"scenes": out}, headers={"Cache-Control": "no-cache"})
 
 

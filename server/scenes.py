@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+from collections.abc import AsyncIterator
 from typing import Any
 
 from aiohttp import web
@@ -19,7 +20,7 @@ from nerfhub.errors import InputError
 from nerfhub.server.conditional import none_match
 from nerfhub.server.context import ACCEPT_CH, Context, parse_context
 from nerfhub.server.negotiate import Decision, negotiate
-from nerfhub.server.origin import SceneCatalog
+from nerfhub.server.origin import SceneCatalog, Source
 
 #: the query parameters ``GET /scenes/{name}`` understands
 QUERY = ("device", "qtol", "fps", "variant")
@@ -93,18 +94,22 @@ def manifest(cat: SceneCatalog, decision: Decision, ctx: Context) -> dict[str, A
     }
 
 
+async def published(source: Source) -> AsyncIterator[tuple[str, SceneCatalog]]:
+    """Each published scene with its current catalog (one that cannot be read is skipped)."""
+    for name in await source.scene_names():
+        try:
+            yield name, await source.catalog(name)
+        except InputError:
+            continue
+
+
 async def handle_scene_list(request: web.Request) -> web.Response:
     from nerfhub.server.app import SOURCE
 
     if request.query:
         raise InputError("GET /scenes takes no query parameters")
-    source = request.app[SOURCE]
     out = []
-    for name in await source.scene_names():
-        try:
-            cat = await source.catalog(name)
-        except InputError:
-            continue
+    async for name, cat in published(request.app[SOURCE]):
         doc = cat.prepared.document
         out.append(
             {

@@ -10,12 +10,6 @@ from __future__ import annotations
 
 import copy
 import json
-import os
-import socket
-import subprocess
-import sys
-import time
-import urllib.request
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -24,14 +18,13 @@ import pytest
 
 from nerfhub.cache.catalog import Catalogs
 from nerfhub.cache.store import BlobStore
-from nerfhub.offline.bench_e2e import CHROMIUM, CHROMIUM_ARGS
+from nerfhub.offline.bench_e2e import CHROMIUM, CHROMIUM_ARGS, serve
 from nerfhub.offline.build import profile_stored, scene_work
 from nerfhub.offline.profile import ProfileConfig
 from nerfhub.offline.search import SearchConfig
 from nerfhub.offline.train import train_scene
 from tests.offline.training_fixtures import small_config, small_scene
 
-TOKEN = "browser-test-admin-token-0123"
 PROFILE = ProfileConfig(search=SearchConfig(pop_size=20, max_generations=4), views=3, workers=1)
 
 
@@ -59,42 +52,11 @@ def viewer_store(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return root
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
 @pytest.fixture(scope="session")
 def server(viewer_store: Path, tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
-    """``nerfhub serve`` on the store; yields its base URL. Its log goes to a file (a pipe
-    nobody reads fills up and blocks the server)."""
-    port = _free_port()
-    env = {**os.environ, "NERFHUB_ADMIN_TOKEN": TOKEN}
-    log = (tmp_path_factory.mktemp("server") / "serve.log").open("w")
-    cmd = [sys.executable, "-m", "nerfhub", "serve", "--store", str(viewer_store)]
-    proc = subprocess.Popen(
-        [*cmd, "--port", str(port)], env=env, stdout=log, stderr=subprocess.STDOUT
-    )
-    base = f"http://127.0.0.1:{port}"
-    try:
-        for _ in range(200):
-            try:
-                with urllib.request.urlopen(f"{base}/healthz", timeout=1):
-                    break
-            except OSError:
-                if proc.poll() is not None:
-                    raise RuntimeError(f"nerfhub serve exited; see {log.name}") from None
-                time.sleep(0.1)
+    """``nerfhub serve`` on the store (the harness's own launcher); yields its base URL."""
+    with serve(viewer_store, tmp_path_factory.mktemp("server") / "serve.log") as base:
         yield base
-    finally:
-        proc.terminate()
-        try:
-            proc.wait(timeout=15)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
-        log.close()
 
 
 @pytest.fixture(scope="module")

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import asyncio
+import time
+from collections.abc import Awaitable
 from pathlib import Path
 from typing import Any
 
@@ -36,3 +39,35 @@ def settings(store: Path, tmp_path: Path) -> Settings:
 @pytest.fixture
 async def client(aiohttp_client: Any, settings: Settings) -> Any:
     return await aiohttp_client(create_app(settings))
+
+
+def slowed(fn: Any, seconds: float = 0.25) -> Any:
+    """``fn`` made to sleep ``seconds`` first: on the event loop it would stall it."""
+
+    def wrapped(*a: Any, **k: Any) -> Any:
+        time.sleep(seconds)
+        return fn(*a, **k)
+
+    return wrapped
+
+
+async def longest_stall(work: Awaitable[Any]) -> float:
+    """Run ``work`` beside a 10 ms ticker; the longest gap between ticks, in seconds."""
+    gaps: list[float] = []
+    stop = asyncio.Event()
+
+    async def ticker() -> None:
+        last = time.perf_counter()
+        while not stop.is_set():
+            await asyncio.sleep(0.01)
+            now = time.perf_counter()
+            gaps.append(now - last)
+            last = now
+
+    task = asyncio.create_task(ticker())
+    try:
+        await work
+    finally:
+        stop.set()
+        await task
+    return max(gaps)

@@ -6,7 +6,6 @@ from __future__ import annotations
 import asyncio
 import email
 import json
-import time
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
@@ -18,7 +17,7 @@ from nerfhub.cache.store import BlobStore
 from nerfhub.errors import InputError
 from nerfhub.server.app import create_app
 from nerfhub.server.settings import Settings
-from tests.server.conftest import TOKEN
+from tests.server.conftest import TOKEN, longest_stall, slowed
 from tests.server.test_conditional import CASES, Case
 
 
@@ -256,35 +255,16 @@ async def test_handlers_do_not_block_the_event_loop(
     would stall the ticker for that long."""
     from nerfhub.cache import catalog, store
 
-    def slow(fn: Any) -> Any:
-        def wrapped(*a: Any, **k: Any) -> Any:
-            time.sleep(0.25)
-            return fn(*a, **k)
-
-        return wrapped
-
-    monkeypatch.setattr(store.BlobStore, "path", slow(store.BlobStore.path))
-    monkeypatch.setattr(catalog.Catalogs, "get", slow(catalog.Catalogs.get))
-    monkeypatch.setattr(catalog.Catalogs, "names", slow(catalog.Catalogs.names))
-    gaps: list[float] = []
-    stop = asyncio.Event()
-
-    async def ticker() -> None:
-        last = time.perf_counter()
-        while not stop.is_set():
-            await asyncio.sleep(0.01)
-            now = time.perf_counter()
-            gaps.append(now - last)
-            last = now
-
-    task = asyncio.create_task(ticker())
+    monkeypatch.setattr(store.BlobStore, "path", slowed(store.BlobStore.path))
+    monkeypatch.setattr(catalog.Catalogs, "get", slowed(catalog.Catalogs.get))
+    monkeypatch.setattr(catalog.Catalogs, "names", slowed(catalog.Catalogs.names))
     sha = CASES[0].etag.strip('"')
-    await asyncio.gather(
-        client.get("/scenes"), client.get(f"/assets/{sha}"), client.get("/scenes/demo?fps=60")
+    stall = await longest_stall(
+        asyncio.gather(
+            client.get("/scenes"), client.get(f"/assets/{sha}"), client.get("/scenes/demo?fps=60")
+        )
     )
-    stop.set()
-    await task
-    assert max(gaps) < 0.2, max(gaps)
+    assert stall < 0.2, stall
 
 
 async def test_cameras_of_the_current_catalog(client: Any) -> None:

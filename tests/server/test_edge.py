@@ -26,7 +26,7 @@ from nerfhub.server.app import METRICS, SOURCE, create_app
 from nerfhub.server.edge import EdgeSource
 from nerfhub.server.settings import Settings
 from tests.cache.factories import make_catalog
-from tests.server.conftest import TOKEN
+from tests.server.conftest import TOKEN, longest_stall, slowed
 from tests.server.test_app import REPORT, SERVED, _parse_multipart
 from tests.server.test_conditional import BLOB, SHA, Case
 
@@ -515,40 +515,21 @@ async def test_edge_handlers_do_not_block_the_event_loop(
     edge: Any, origin: Any, store: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     """Slow the cache's and the hashing's disk work; on the loop it would stall the ticker."""
-    import time
-
     from nerfhub.server import edge as edge_module
 
-    def slow(fn: Any) -> Any:
-        def wrapped(*a: Any, **k: Any) -> Any:
-            time.sleep(0.25)
-            return fn(*a, **k)
-
-        return wrapped
-
-    monkeypatch.setattr(diskcache.Cache, "get", slow(diskcache.Cache.get))
-    monkeypatch.setattr(diskcache.Cache, "set", slow(diskcache.Cache.set))
-    monkeypatch.setattr(edge_module, "_sha256_file", slow(edge_module._sha256_file))
-    monkeypatch.setattr(edge_module, "_write_chunk", slow(edge_module._write_chunk))
+    monkeypatch.setattr(diskcache.Cache, "get", slowed(diskcache.Cache.get))
+    monkeypatch.setattr(diskcache.Cache, "set", slowed(diskcache.Cache.set))
+    monkeypatch.setattr(edge_module, "_sha256_file", slowed(edge_module._sha256_file))
+    monkeypatch.setattr(edge_module, "_write_chunk", slowed(edge_module._write_chunk))
     sha = BlobStore(store).put(os.urandom(100_000))
-    gaps: list[float] = []
-    stop = asyncio.Event()
 
-    async def ticker() -> None:
-        last = time.perf_counter()
-        while not stop.is_set():
-            await asyncio.sleep(0.01)
-            now = time.perf_counter()
-            gaps.append(now - last)
-            last = now
+    async def work() -> None:
+        first = await asyncio.gather(edge.get(f"/assets/{sha}"), edge.get("/scenes/demo"))
+        await first[0].read()
+        await kept(edge, sha)
+        source_of(edge).verified.clear()  # the next hit re-hashes the cache file
+        await (await edge.get(f"/assets/{sha}")).read()
+        await edge.get("/admin/cache", headers=AUTH)
 
-    task = asyncio.create_task(ticker())
-    first = await asyncio.gather(edge.get(f"/assets/{sha}"), edge.get("/scenes/demo"))
-    await first[0].read()
-    await kept(edge, sha)
-    source_of(edge).verified.clear()  # the next hit re-hashes the cache file
-    await (await edge.get(f"/assets/{sha}")).read()
-    await edge.get("/admin/cache", headers=AUTH)
-    stop.set()
-    await task
-    assert max(gaps) < 0.2, max(gaps)
+    stall = await longest_stall(work())
+    assert stall < 0.2, stall
