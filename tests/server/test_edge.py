@@ -298,8 +298,10 @@ async def test_lru_eviction_keeps_the_cache_under_its_limit(
     blobs = BlobStore(store)
     shas = [blobs.put(os.urandom(300_000)) for _ in range(6)]
     for sha in shas:
-        assert (await client.get(f"/assets/{sha}")).status == 200
-        await asyncio.sleep(0)
+        resp = await client.get(f"/assets/{sha}")
+        assert resp.status == 200
+        await resp.read()
+        await kept(client, sha)  # a streamed answer may end before its fill is kept
     stats = await (await client.get("/admin/cache", headers=AUTH)).json()
     assert stats["bytes"] <= MiB
     assert 0 < stats["entries"] < len(shas)
