@@ -82,6 +82,16 @@ def source_of(client: Any) -> EdgeSource:
     return source
 
 
+async def settled(client: Any, sha: str) -> None:
+    """Until the fill of ``sha`` (if any) has ended."""
+    source = source_of(client)
+    for _ in range(500):
+        if sha not in source.fills:
+            return
+        await asyncio.sleep(0.01)
+    raise AssertionError(f"the fill of {sha} never ended")
+
+
 async def kept(client: Any, sha: str) -> Path:
     """The cache file of ``sha`` once its fill has ended (a streamed response may end first)."""
     source = source_of(client)
@@ -301,7 +311,7 @@ async def test_lru_eviction_keeps_the_cache_under_its_limit(
         resp = await client.get(f"/assets/{sha}")
         assert resp.status == 200
         await resp.read()
-        await kept(client, sha)  # a streamed answer may end before its fill is kept
+        await settled(client, sha)  # a streamed answer may end before its fill does
     stats = await (await client.get("/admin/cache", headers=AUTH)).json()
     assert stats["bytes"] <= MiB
     assert 0 < stats["entries"] < len(shas)
