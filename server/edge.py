@@ -195,7 +195,9 @@ class EdgeSource:
             size_limit=settings.cache_size,
             eviction_policy="least-recently-used",
             disk_min_file_size=0,
-            cull_limit=16,
+            # diskcache's own cull drops up to cull_limit LRU rows at once, which can empty a
+            # small cache and take the entry just set with it; ``_evict`` does it one by one
+            cull_limit=0,
         )
         self.session = aiohttp.ClientSession(
             timeout=aiohttp.ClientTimeout(
@@ -600,9 +602,22 @@ class EdgeSource:
             if fill.readers == 0:
                 await loop.run_in_executor(None, self._drop_partial, fill)
 
+    def _evict(self, keep: str) -> None:
+        """Least recently used entries out, one at a time, until the volume fits the limit
+        (never ``keep``, the entry just set)."""
+        while self.cache.volume() > self.size_limit:
+            rows = self.cache._sql(
+                "SELECT key FROM Cache WHERE key != ? ORDER BY access_time LIMIT 1", (keep,)
+            ).fetchall()
+            if not rows:
+                return
+            self.cache.delete(rows[0][0], retry=True)
+            self.verified.pop(str(rows[0][0]), None)
+
     def _keep(self, fill: Fill) -> BlobFile:
         with open(fill.partial, "rb") as fh:
             self.cache.set(fill.sha256, fh, read=True, retry=True)
+        self._evict(keep=fill.sha256)
         handle = self.cache.get(fill.sha256, default=None, read=True, retry=True)
         if handle is None:  # culled at once (the cache is tiny); the partial still has it
             return BlobFile(fill.sha256, fill.partial, fill.written)

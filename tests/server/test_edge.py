@@ -311,10 +311,10 @@ async def test_lru_eviction_keeps_the_cache_under_its_limit(
         resp = await client.get(f"/assets/{sha}")
         assert resp.status == 200
         await resp.read()
-        await settled(client, sha)  # a streamed answer may end before its fill does
+        await kept(client, sha)  # a streamed answer may end before its fill is kept
     stats = await (await client.get("/admin/cache", headers=AUTH)).json()
     assert stats["bytes"] <= MiB
-    assert 0 < stats["entries"] < len(shas)
+    assert stats["entries"] == 3  # 3 × 300 kB fit in 1 MiB with the index; LRU drops one a time
     source = source_of(client)
     assert shas[-1] in await asyncio.to_thread(source._sizes)  # the newest is kept
     assert shas[0] not in await asyncio.to_thread(source._sizes)  # the oldest went first
