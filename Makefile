@@ -44,7 +44,8 @@ bench-server: setup
 
 # The end-to-end evaluation (issue 7) serves stores built by `nerfhub build` at the default
 # preset into benchmarks/stores/ (once; about 20 min each on 2 cores, resumed if
-# interrupted), then drives Chromium: docs/results/e2e.md.
+# interrupted) and the built-in scene (the demo's build, a few minutes), then drives
+# Chromium: docs/results/e2e.md.
 SHARED := ../shared/data
 STORES := benchmarks/stores
 E2E_OUT := benchmarks/results/e2e
@@ -55,9 +56,13 @@ $(STORES)/lego/catalogs/lego.json:
 $(STORES)/fern/catalogs/fern.json:
 	$(VENV)/nerfhub build $(SHARED)/nerf_llff_data/fern --store $(STORES)/fern --name fern --preset default
 
-bench-e2e: setup $(STORES)/lego/catalogs/lego.json $(STORES)/fern/catalogs/fern.json
+$(STORES)/builtin/store/catalogs/builtin.json:
+	$(VENV)/nerfhub demo --home $(STORES)/builtin --no-serve
+
+bench-e2e: setup $(STORES)/lego/catalogs/lego.json $(STORES)/fern/catalogs/fern.json $(STORES)/builtin/store/catalogs/builtin.json
 	@scripts/setup.sh --browser
-	$(VENV)/nerfhub bench e2e --out $(E2E_OUT) --store $(STORES)/lego --scene lego --store $(STORES)/fern --scene fern
+	$(VENV)/nerfhub bench e2e --out $(E2E_OUT) --store $(STORES)/lego --scene lego \
+	  --store $(STORES)/fern --scene fern --store $(STORES)/builtin/store --scene builtin
 	mkdir -p docs/results
 	cp $(E2E_OUT)/e2e.md $(E2E_OUT)/*.png docs/results/
 

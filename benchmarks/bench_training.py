@@ -23,7 +23,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-import numpy as np
+from nerfhub.offline.training_figures import smf_table
 
 ROOT = Path(__file__).resolve().parent.parent
 DATA = {
@@ -65,36 +65,6 @@ def render_score(rep: Path, data: Path, out: Path, width: int, every: int) -> di
     return scores
 
 
-def smf_table(rep_dir: Path, data: Path, factor: int, every: int) -> dict[str, Any]:
-    from nerfhub.offline.atlas import truncate_bits
-    from nerfhub.offline.dataset import load_dataset
-    from nerfhub.offline.metrics import psnr
-    from nerfhub.offline.render import SceneRenderer
-    from nerfhub.offline.representation import Representation
-
-    rep = Representation.load(rep_dir)
-    test = load_dataset(data, splits=("test",), downscale=factor).split("test")
-    assert test.images is not None
-    picked = range(0, len(test.frames), every)
-    table: dict[str, Any] = {}
-    for w in (16, 64):
-        for d in range(1, 5):
-            tuned = SceneRenderer.for_variant(rep, width=w, bits=d)
-            plain = SceneRenderer(rep.mesh, truncate_bits(rep.atlas, d), rep.mlp.master.sliced(w))
-            pt = np.mean(
-                [psnr(tuned.render(test.frames[k].camera).rgb, test.images[k]) for k in picked]
-            )
-            pp = np.mean(
-                [psnr(plain.render(test.frames[k].camera).rgb, test.images[k]) for k in picked]
-            )
-            table[f"{w}:{d}"] = {
-                "plain_db": float(pp),
-                "tuned_db": float(pt),
-                "gain_db": float(pt - pp),
-            }
-    return table
-
-
 def run_scene(name: str, out_root: Path) -> dict[str, Any]:
     data = DATA[name]
     out = out_root / name
@@ -118,7 +88,7 @@ def run_scene(name: str, out_root: Path) -> dict[str, Any]:
     }
     base = render_score(out / "baseline", data, renders / "baseline", 16, every)
     result["baseline"] = {"16": base["psnr_db"], "ssim": base["ssim"]}
-    result["smf"] = smf_table(out / "model", data, int(report["downscale"]), every)
+    result["smf"] = smf_table(out / "model", data, int(report["downscale"]), every)["cells"]
     return result
 
 

@@ -24,7 +24,10 @@ A load's numbers depend only on the variant fetched and the network, so for ever
 negotiated (the first context that picks it, checked against the manifest), and the
 baseline once, pinned (``variant=baseline``); every context then reports the loads of its
 variant. Contexts: the paper's default (0 dB, 30 fps) on every network; fps targets
-15/30/45/60 (Fig. 17) and tolerances 0/0.5/1/2 dB (Fig. 18) on the first network.
+15/30/45/60 (Fig. 17) and tolerances 0/0.5/1/2 dB (Fig. 18) on the headline network
+(``paper-equivalent`` when it is asked, else the first). The 5 s fps window runs on loads
+of variants a measured class negotiated and of the baseline; a simulated class's fps is its
+LUT's, so loads only simulated classes chose end at the first frame.
 
 Device classes: ``this-browser`` (this machine's Chromium, measured end to end; outside
 ``--quick`` the viewer's own smoothness benchmark runs first, at the view's resolution, so
@@ -41,14 +44,16 @@ Networks (bandwidth, RTT): 550 Mbps/10 ms and 220 Mbps/20 ms (the paper's Fig. 1
 ``paper-equivalent``: the bandwidth at which the scene's baseline bytes take 1.1 s (the
 paper's baseline: 75.92 MB in 1.1 s at 550 Mbps), RTT 10 ms.
 
-Writes ``OUT/e2e.json`` (every measurement, the summaries, the ``headline``), PNG plots and
-``OUT/e2e.md``. Never imported by the server.
+Writes ``OUT/e2e.json`` (every measurement, the summaries, the ``headline``, the targets
+checked, where the headline's latency goes, the training figures), PNG plots in the style of
+Figs. 14-19, 23 and 24 (``e2e_plots``) and ``OUT/e2e.md``. Never imported by the server.
 """
 
 from __future__ import annotations
 
 import argparse
 import base64
+import itertools
 import json
 import os
 import platform
@@ -386,6 +391,30 @@ class SceneRun:
     gt: np.ndarray | None = None
     gt_source: str | None = None
     benchmark: dict[str, Any] | None = None
+    training: dict[str, Any] | None = None
+
+    @property
+    def headline_net(self) -> str:
+        """The network of the headline and of the paper's targets."""
+        return (
+            "paper-equivalent" if "paper-equivalent" in self.networks else next(iter(self.networks))
+        )
+
+    @property
+    def sweep_net(self) -> str:
+        """The network the fps and tolerance sweeps (Figs. 17, 18) run on."""
+        return self.headline_net
+
+    def measured_fps_needed(self, variant: str) -> bool:
+        """Whether a load of ``variant`` needs its 5 s fps window: a measured device class
+        negotiated it (or it is the baseline); simulated classes take fps from their LUT."""
+        if variant == "baseline":
+            return True
+        return any(
+            not dev.simulated and self.negotiation[f"{dev.id}/{ctx.name}"]["variant"] == variant
+            for dev in self.devices
+            for ctx in self.contexts
+        )
 
 
 def ground_truth(catalog: dict[str, Any], view: tuple[str, int]) -> tuple[Any, str | None]:
@@ -510,10 +539,9 @@ def run_scene(
             load["psnr_gt_db"] = psnr(frame, run.gt)
             load["ssim_gt"] = ssim(frame, run.gt)
 
-    # which contexts to load on which network: the default everywhere, the sweeps on the first
-    first_net = next(iter(run.networks))
+    # which contexts to load on which network: the default everywhere, the sweeps on one
     for net, cond in run.networks.items():
-        ctxs = [c for c in run.contexts if c.name == "default" or net == first_net]
+        ctxs = [c for c in run.contexts if c.name == "default" or net == run.sweep_net]
         for rep in range(run.reps):
             todo: dict[str, str] = {}  # variant → the query of the first context choosing it
             for dev in run.devices:
@@ -527,7 +555,9 @@ def run_scene(
             jobs = [*todo.items(), ("baseline", f"scene={run.name}&{view_q}&variant=baseline")]
             for vid, query in jobs:
                 t = time.monotonic()
-                load = browser_load(browser, base, query, cond)
+                load = browser_load(
+                    browser, base, query, cond, fps_window=run.measured_fps_needed(vid)
+                )
                 score(load)
                 if vid != "baseline" and load["variant"] != vid:
                     raise InputError(
@@ -540,7 +570,7 @@ def run_scene(
                 log(
                     f"  {net:>16} rep {rep} {load['variant']:>36}: {load['latency_ms']:8.0f} ms "
                     f"{load['bytes']:>9} B {load['psnr_ref_db']:6.2f} dB "
-                    f"{(load['fps'] or 0):6.2f} fps ({time.monotonic() - t:.0f} s)"
+                    f"{(load['fps'] or 0):6.2f} fps ({time.monotonic() - t:.0f} s)",
                 )
 
 
@@ -563,13 +593,12 @@ def device_latency(load: dict[str, Any], dev: Device, scene_type: str) -> dict[s
 def points(run: SceneRun) -> list[dict[str, Any]]:
     """Every (device, context, network): negotiated vs baseline, medians with min-max."""
     scene_type = run.catalog["scene"]["type"]
-    first_net = next(iter(run.networks))
     out = []
     for dev in run.devices:
         for ctx in run.contexts:
             neg = run.negotiation[f"{dev.id}/{ctx.name}"]
             for net in run.networks:
-                if ctx.name != "default" and net != first_net:
+                if ctx.name != "default" and net != run.sweep_net:
                     continue
                 mine = [
                     ld
@@ -626,87 +655,173 @@ def headline(run: SceneRun, rows: list[dict[str, Any]]) -> dict[str, Any]:
             for r in rows
             if r["device"] == widest.id and r["context"] == "default" and r["network"] == net
         )
-        gt = med(row["nerfhub"]["psnr_gt_db"]) is not None
-        key = "psnr_gt_db" if gt else "psnr_ref_db"
-        qn, qb = med(row["nerfhub"][key]), med(row["baseline"][key])
+        n, b = row["nerfhub"], row["baseline"]
+        gt = med(n["psnr_gt_db"]) is not None and med(b["psnr_gt_db"]) is not None
+        pkey, skey = ("psnr_gt_db", "ssim_gt") if gt else ("psnr_ref_db", "ssim_ref")
+        qn, qb = med(n[pkey]), med(b[pkey])
+        sn, sb = med(n[skey]), med(b[skey])
+        bn, bb = med(n["bytes"]), med(b["bytes"])
         out[net] = {
             "latency_reduction": row["latency_reduction"],
             "psnr_drop_db": None if qn is None or qb is None else qb - qn,
+            "ssim_drop": None if sn is None or sb is None else sb - sn,
             "psnr_basis": "ground truth" if gt else f"frame of {run.reference['variant']}",
-            "fps": med(row["nerfhub"]["fps"]),
-            "baseline_fps": med(row["baseline"]["fps"]),
+            "fps": med(n["fps"]),
+            "baseline_fps": med(b["fps"]),
             "device": widest.id + (" (simulated)" if widest.simulated else ""),
             "variant": row["variant"],
             "width": row["width"],
+            "latency_ms": med(n["latency_ms"]),
+            "baseline_latency_ms": med(b["latency_ms"]),
+            "bytes": bn,
+            "baseline_bytes": bb,
+            "size_reduction": None if not (bn and bb) else 1.0 - bn / bb,
+            "network": {"mbps": run.networks[net][0], "rtt_ms": run.networks[net][1]},
         }
     return out
 
 
-# -- plots and report ---------------------------------------------------------------------
-def plot_scene(run: SceneRun, rows: list[dict[str, Any]], out: Path) -> list[str]:
-    import matplotlib
+#: the paper's latency reductions at 0 dB / 30 fps (§5.1, Fig. 14): 56-66 % on synthetic
+#: scenes, 26-55 % on realistic (forward-facing) ones; issue 7 asks for the low ends
+REDUCTION_TARGETS = {"synthetic": 0.56, "forward": 0.26}
+PSNR_DROP_MAX_DB = 1.0
+SSIM_DROP_MAX = 0.02
+#: a trend step counts as kept when the next median is within this fraction of the last
+#: (two contexts that negotiate the same variant load the same bytes: only noise differs)
+TREND_SLACK = 0.05
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
 
-    first_net = next(iter(run.networks))
-    files = []
-    specs = [
-        ("fps", "fps target", "fps_target", lambda r: r["network"] == first_net),
-        ("tol", "quality tolerance (dB)", "qtol", lambda r: r["network"] == first_net),
-    ]
-    for group, xlabel, xkey, keep in specs:
-        fig, ax = plt.subplots(figsize=(5.5, 3.6))
+def _monotone(values: list[float | None], rising: bool) -> bool:
+    vals = [v for v in values if v is not None]
+    pairs = list(itertools.pairwise(vals))
+    if rising:
+        return all(b >= a * (1.0 - TREND_SLACK) for a, b in pairs)
+    return all(b <= a * (1.0 + TREND_SLACK) for a, b in pairs)
+
+
+def _pct(x: float | None) -> str:
+    return "–" if x is None else f"{100 * x:.1f} %"
+
+
+def targets(
+    run: SceneRun, rows: list[dict[str, Any]], head: dict[str, Any]
+) -> list[dict[str, Any]]:
+    """Issue 7's targets for one scene, each ``{check, target, measured, ok}``."""
+    scene_type = run.catalog["scene"]["type"]
+    h = head[run.headline_net]
+    out: list[dict[str, Any]] = []
+
+    def add(check: str, target: str, measured: str, ok: bool | None) -> None:
+        out.append({"check": check, "target": target, "measured": measured, "ok": ok})
+
+    goal = REDUCTION_TARGETS.get(scene_type)
+    red = h["latency_reduction"]
+    add(
+        f"latency reduction at {run.headline_net} ({h['device']})",
+        f">= {_pct(goal)}" if goal is not None else "reported",
+        _pct(red),
+        None if goal is None or red is None else red >= goal,
+    )
+    bw = sorted((n for n in run.networks), key=lambda n: -run.networks[n][0])
+    reds = [head[n]["latency_reduction"] for n in bw]
+    add(
+        "reduction grows as the network slows (Fig. 19)",
+        "non-decreasing from the fastest network to the slowest",
+        ", ".join(f"{n}: {_pct(r)}" for n, r in zip(bw, reds, strict=True)),
+        None
+        if len(bw) < 2
+        else all(
+            b is not None and a is not None and b >= a - 0.01 for a, b in itertools.pairwise(reds)
+        ),
+    )
+    drop = h["psnr_drop_db"]
+    add(
+        f"PSNR drop vs the baseline ({h['psnr_basis']})",
+        f"<= {PSNR_DROP_MAX_DB:g} dB",
+        "–" if drop is None else f"{drop:.2f} dB",
+        None if drop is None else drop <= PSNR_DROP_MAX_DB,
+    )
+    sdrop = h["ssim_drop"]
+    add(
+        f"SSIM drop vs the baseline ({h['psnr_basis']})",
+        f"<= {SSIM_DROP_MAX:g}",
+        "–" if sdrop is None else f"{sdrop:.4f}",
+        None if sdrop is None else sdrop <= SSIM_DROP_MAX,
+    )
+    for dev in run.devices:
+        row = next(
+            r
+            for r in rows
+            if r["device"] == dev.id
+            and r["context"] == "default"
+            and r["network"] == run.headline_net
+        )
+        f, fb = med(row["nerfhub"]["fps"]), med(row["baseline"]["fps"])
+        tag = dev.id + (" (simulated: LUT)" if dev.simulated else "")
+        add(
+            f"fps at 30 fps target, {tag}",
+            ">= 30, or >= the baseline's where no width reaches 30",
+            "–" if f is None else f"{f:.1f} (baseline {fb:.1f})" if fb is not None else f"{f:.1f}",
+            None if f is None else (f >= 30.0 or (fb is not None and f >= fb * 0.95)),
+        )
+    for group, key, rising, fig in (
+        ("fps", "fps_target", True, "17"),
+        ("tol", "qtol", False, "18"),
+    ):
         for dev in run.devices:
             rs = sorted(
-                (r for r in rows if r["device"] == dev.id and group in r["groups"] and keep(r)),
-                key=lambda r: r[xkey],
+                (
+                    r
+                    for r in rows
+                    if r["device"] == dev.id
+                    and group in r["groups"]
+                    and r["network"] == run.sweep_net
+                ),
+                key=lambda r: r[key],
             )
-            if len(rs) < 1:
+            if len(rs) < 2:
                 continue
-            xs = [r[xkey] for r in rs]
-            label = dev.id + (" (simulated)" if dev.simulated else "")
-            color = f"C{run.devices.index(dev)}"
-            for tag, style in (("nerfhub", "-o"), ("baseline", "--x")):
-                ys = [med(r[tag]["latency_ms"]) or np.nan for r in rs]
-                lo = [ys[i] - r[tag]["latency_ms"]["min"] for i, r in enumerate(rs)]
-                hi = [r[tag]["latency_ms"]["max"] - ys[i] for i, r in enumerate(rs)]
-                ax.errorbar(
-                    xs, ys, yerr=[lo, hi], fmt=style, color=color, capsize=3, label=f"{label} {tag}"
-                )
-        ax.set_xlabel(xlabel)
-        ax.set_ylabel("latency to first frame (ms)")
-        ax.set_title(f"{run.name}: latency vs {xlabel} ({first_net} network)")
-        ax.legend(fontsize=6)
-        fig.tight_layout()
-        path = out / f"e2e-{run.name}-latency-vs-{group}.png"
-        fig.savefig(path, dpi=120)
-        plt.close(fig)
-        files.append(path.name)
-    fig, ax = plt.subplots(figsize=(5.5, 3.6))
-    nets = list(run.networks)
-    for dev in run.devices:
-        rs = [
-            next(
-                r
-                for r in rows
-                if r["device"] == dev.id and r["context"] == "default" and r["network"] == n
+            lat = [med(r["nerfhub"]["latency_ms"]) for r in rs]
+            trend = "rises with the fps target" if rising else "falls with the tolerance"
+            shape = "non-decreasing" if rising else "non-increasing"
+            seq = []
+            for r, v in zip(rs, lat, strict=True):
+                ms = "–" if v is None else f"{v:.0f} ms"
+                seq.append(f"{r[key]:g}: {ms} ({r['variant'].split('-')[0]})")
+            add(
+                f"Fig. {fig}: latency {trend}, {dev.id}",
+                f"{shape} (±{100 * TREND_SLACK:.0f} % noise)",
+                ", ".join(seq),
+                _monotone(lat, rising),
             )
-            for n in nets
-        ]
-        label = dev.id + (" (simulated)" if dev.simulated else "")
-        ax.plot(nets, [100 * (r["latency_reduction"] or 0) for r in rs], "-o", label=label)
-    ax.set_xlabel("network (Mbit/s)")
-    ax.set_ylabel("latency reduction vs baseline (%)")
-    ax.set_title(f"{run.name}: latency reduction vs network (0 dB, 30 fps)")
-    ax.axhline(0, color="grey", lw=0.5)
-    ax.legend(fontsize=7)
-    fig.tight_layout()
-    path = out / f"e2e-{run.name}-latency-vs-network.png"
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    files.append(path.name)
-    return files
+    return out
+
+
+def analysis(head: dict[str, Any], rows: list[dict[str, Any]], run: SceneRun) -> dict[str, Any]:
+    """Where the headline's latency goes: the parts of both loads, and the reduction the
+    bytes alone would allow if download were all of the latency."""
+    h = head[run.headline_net]
+    dev = h["device"].split(" ")[0]
+    row = next(
+        r
+        for r in rows
+        if r["device"] == dev and r["context"] == "default" and r["network"] == run.headline_net
+    )
+    parts = {
+        tag: {k: med(row[tag][k]) for k in ("manifest_ms", "download_ms", "decode_ms", "render_ms")}
+        for tag in ("nerfhub", "baseline")
+    }
+    lb = h["baseline_latency_ms"] or 0.0
+    dl = parts["baseline"]["download_ms"] or 0.0
+    return {
+        "parts": parts,
+        "baseline_download_share": None if not lb else dl / lb,
+        "size_reduction": h["size_reduction"],
+        # the reduction if every part but the download stayed the baseline's
+        "download_bound": None
+        if not lb or h["size_reduction"] is None
+        else dl * h["size_reduction"] / lb,
+    }
 
 
 def _fmt(s: dict[str, float] | None, digits: int = 0, scale: float = 1.0) -> str:
@@ -739,8 +854,11 @@ def report_md(doc: dict[str, Any]) -> str:
         "the manifest's `startTime`). Quality = PSNR/SSIM of the captured frame against the "
         "highest-quality variant's frame in the same browser (`ref`) and against the "
         "dataset image where the dataset is present (`gt`). fps = mean of `nerfhub:fps` over "
-        "5 s after the first frame. Each distinct variant is loaded once per (network, "
-        "repetition) and shared by the contexts that negotiate it; the baseline is pinned "
+        "5 s after the first frame, measured on every load of a variant this browser's "
+        "class negotiated and of the baseline (a simulated class's fps is its LUT's, so "
+        "loads only simulated classes chose skip the 5 s). Each distinct variant is loaded "
+        "once per (network, repetition) and shared by the contexts that negotiate it; the "
+        "fps and tolerance sweeps run on the headline network; the baseline is pinned "
         "(`variant=baseline`). Medians with [min–max] over the repetitions. A simulated "
         "device's render time and fps come from its LUT, whose rates are at the canvas its "
         "file names (the paper's 800×800 / 1008×756), while this browser renders the dataset "
@@ -765,20 +883,92 @@ def report_md(doc: dict[str, Any]) -> str:
         lines.append(f"- `{d['id']}` ({tag}) — {d['source']}")
     lines += ["", "## Headline (0 dB, 30 fps)", ""]
     lines += [
-        "| scene | network | device | variant | latency reduction | PSNR drop (dB) | basis "
-        "| fps | baseline fps |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "The paper's default context on the device class that affords the widest MLP. "
+        "PSNR/SSIM drops are the baseline's minus nerfhub's, against ground truth where "
+        "the dataset view is there (else against the reference frame).",
+        "",
+        "| scene | network | device | variant | latency ms (baseline) | latency reduction "
+        "| bytes (baseline) | PSNR drop (dB) | SSIM drop | basis | fps | baseline fps |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
+
+    def num(x: float | None, fmt: str) -> str:
+        return "–" if x is None else format(x, fmt)
+
     for scene, nets in doc["headline"].items():
         for net, h in nets.items():
-            red = "–" if h["latency_reduction"] is None else f"{100 * h['latency_reduction']:.1f} %"
-            drop = "–" if h["psnr_drop_db"] is None else f"{h['psnr_drop_db']:.2f}"
-            fps = "–" if h["fps"] is None else f"{h['fps']:.1f}"
-            bfps = "–" if h["baseline_fps"] is None else f"{h['baseline_fps']:.1f}"
             lines.append(
-                f"| {scene} | {net} | {h['device']} | {h['variant']} | {red} | {drop} | "
-                f"{h['psnr_basis']} | {fps} | {bfps} |"
+                f"| {scene} | {net} ({h['network']['mbps']:.3g} Mbit/s) | {h['device']} "
+                f"| {h['variant']} | {num(h['latency_ms'], '.0f')} "
+                f"({num(h['baseline_latency_ms'], '.0f')}) | {_pct(h['latency_reduction'])} "
+                f"| {num(h['bytes'], ',.0f')} ({num(h['baseline_bytes'], ',.0f')}) "
+                f"| {num(h['psnr_drop_db'], '.2f')} | {num(h['ssim_drop'], '.4f')} "
+                f"| {h['psnr_basis']} | {num(h['fps'], '.1f')} | {num(h['baseline_fps'], '.1f')} |"
             )
+    lines += ["", "## Targets", ""]
+    lines += [
+        "Measured side by side in this run. ✓ met, ✗ missed, – no target or not measurable.",
+        "",
+        "| scene | check | target | measured | |",
+        "|---|---|---|---|---|",
+    ]
+    for scene in doc["scenes"]:
+        for t in scene["targets"]:
+            mark = "–" if t["ok"] is None else ("✓" if t["ok"] else "✗")
+            lines.append(
+                f"| {scene['name']} | {t['check']} | {t['target']} | {t['measured']} | {mark} |"
+            )
+    lines += ["", "### Where the headline's latency goes", ""]
+    lines += [
+        "Medians of the parts (ms) of the headline loads: manifest (request to manifest), "
+        "download (manifest to last blob), decode (PNG + Draco + MLP), first frame (a "
+        "simulated device's from its LUT). *download bound*: the reduction the smaller "
+        "bytes would give if download were the only part that changed.",
+        "",
+        "| scene | load | manifest | download | decode | first frame | baseline download "
+        "share | size reduction | download bound |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for scene in doc["scenes"]:
+        a = scene["analysis"]
+        for tag in ("nerfhub", "baseline"):
+            p = a["parts"][tag]
+            extra = (
+                f"{_pct(a['baseline_download_share'])} | {_pct(a['size_reduction'])} | "
+                f"{_pct(a['download_bound'])}"
+                if tag == "nerfhub"
+                else " | | "
+            )
+            lines.append(
+                f"| {scene['name']} | {tag} | {num(p['manifest_ms'], '.0f')} "
+                f"| {num(p['download_ms'], '.0f')} | {num(p['decode_ms'], '.0f')} "
+                f"| {num(p['render_ms'], '.1f')} | {extra} |"
+            )
+    tr = [s for s in doc["scenes"] if s.get("training")]
+    if tr:
+        lines += ["", "## Training figures (Figs. 23, 24)", ""]
+        lines += [
+            "From each store's own training (`work/NAME/train`): test-view PSNR vs ground "
+            "truth per width of the progressive model next to the width-16 baseline "
+            "(Fig. 23), and the d-bit atlas with and without selected MLP fine-tuning "
+            "(Fig. 24, reference renderer).",
+            "",
+        ]
+        for s in tr:
+            f23, f24 = s["training"]["fig23"], s["training"].get("fig24")
+            ws = sorted(f23["model"], key=int)
+            cells = " | ".join(f"w{w} {f23['model'][w]:.2f}" for w in ws)
+            lines.append(
+                f"- {s['name']} (Fig. 23, {f23['views']} views): {cells} | baseline "
+                f"{num(f23['baseline'], '.2f')} dB"
+            )
+            if f24:
+                gains = ", ".join(
+                    f"w{k.split(':')[0]} {k.split(':')[1]} bit {v['plain_db']:.2f}→"
+                    f"{v['tuned_db']:.2f} dB ({v['gain_db']:+.2f})"
+                    for k, v in sorted(f24["cells"].items())
+                )
+                lines.append(f"- {s['name']} (Fig. 24, {f24['views']} views): {gains}")
     for scene in doc["scenes"]:
         lines += ["", f"## {scene['name']}", ""]
         lines.append(
@@ -830,6 +1020,40 @@ def machine(browser_version: str) -> dict[str, str]:
         "numpy": v("numpy"),
         "matplotlib": v("matplotlib"),
     }
+
+
+def scene_training(run: SceneRun, *, quick: bool, log: Any) -> dict[str, Any] | None:
+    """Figs. 23/24 of the store's own training (``work/NAME/train``), when it is there;
+    ``--quick`` skips Fig. 24's renders."""
+    from nerfhub.offline.build import scene_work
+    from nerfhub.offline.training_figures import figures
+
+    train_dir = scene_work(run.store, run.name) / "train"
+    t = time.monotonic()
+    try:
+        figs = figures(train_dir, smf=not quick)
+    except (OSError, ValueError, KeyError, InputError) as exc:
+        log(f"  training figures of {train_dir} skipped: {exc}")
+        return None
+    if figs is not None:
+        log(f"  training figures (Figs. 23, 24) in {time.monotonic() - t:.0f} s")
+    return figs
+
+
+def scene_plots(run: SceneRun, rows: list[dict[str, Any]], out: Path) -> list[str]:
+    from nerfhub.offline.e2e_plots import scene_plots as plots
+
+    devices = [{"id": d.id, "simulated": d.simulated} for d in run.devices]
+    return plots(
+        run.name,
+        rows,
+        devices,
+        list(run.networks),
+        run.headline_net,
+        run.sweep_net,
+        out,
+        run.training,
+    )
 
 
 # -- command ------------------------------------------------------------------------------
@@ -905,11 +1129,13 @@ def cmd_bench_e2e(args: argparse.Namespace) -> int:
                     )
                     run_scene(run, base, browser, poster, log, bench_here=not quick)
                 rows = points(run)
-                runs.append((run, rows, plot_scene(run, rows, out)))
+                run.training = scene_training(run, quick=quick, log=log)
+                runs.append((run, rows, scene_plots(run, rows, out)))
         finally:
             browser.close()
+    heads = {run.name: headline(run, rows) for run, rows, _ in runs}
     doc: dict[str, Any] = {
-        "schema": 1,
+        "schema": 2,
         "generated": datetime.now(UTC).isoformat(timespec="seconds"),
         "command": shlex.join(["nerfhub", *sys.argv[1:]]),
         "quick": quick,
@@ -920,7 +1146,7 @@ def cmd_bench_e2e(args: argparse.Namespace) -> int:
             {"id": d.id, "label": d.label, "simulated": d.simulated, "source": d.source}
             for d in devices
         ],
-        "headline": {run.name: headline(run, rows) for run, rows, _ in runs},
+        "headline": heads,
         "scenes": [
             {
                 "name": run.name,
@@ -933,6 +1159,11 @@ def cmd_bench_e2e(args: argparse.Namespace) -> int:
                 "ground_truth": run.gt_source,
                 "negotiation": run.negotiation,
                 "benchmark_here": run.benchmark,
+                "headline_network": run.headline_net,
+                "sweep_network": run.sweep_net,
+                "targets": targets(run, rows, heads[run.name]),
+                "analysis": analysis(heads[run.name], rows, run),
+                "training": run.training,
                 "points": rows,
                 "loads": run.loads,
                 "plots": plots,

@@ -40,8 +40,13 @@ def test_quick_mode_runs_end_to_end(viewer_store: Path, tmp_path: Path) -> None:
         assert ld["network_ms"] > 0
         assert set(ld["parts"]) == {"manifest_ms", "download_ms", "decode_ms", "render_ms"}
         assert sum(ld["parts"].values()) == pytest.approx(ld["latency_ms"], abs=1.0)
-        assert ld["fps"] is not None
-        assert ld["fps"] > 0
+        measured = ld["kind"] == "pinned" or any(
+            k.startswith("this-browser/") and n["variant"] == ld["variant"]
+            for k, n in scene["negotiation"].items()
+        )
+        # the 5 s fps window runs where this browser's class needs it; a simulated class's
+        # fps is its LUT's
+        assert (ld["fps"] is not None and ld["fps"] > 0) if measured else ld["fps"] is None
         assert ld["psnr_ref_db"] > 10
         assert 0 < ld["ssim_ref"] <= 1
         assert not ld["console_errors"], ld["console_errors"]
@@ -57,13 +62,35 @@ def test_quick_mode_runs_end_to_end(viewer_store: Path, tmp_path: Path) -> None:
     assert lut == pytest.approx(1000.0 / sim["nerfhub"]["fps"]["median"])
 
     head = doc["headline"]["small"]["550"]
-    assert set(head) >= {"latency_reduction", "psnr_drop_db", "fps", "baseline_fps", "device"}
+    assert set(head) >= {
+        "latency_reduction",
+        "psnr_drop_db",
+        "ssim_drop",
+        "fps",
+        "baseline_fps",
+        "device",
+        "size_reduction",
+    }
+    assert scene["headline_network"] == scene["sweep_network"] == "550"
+    checks = {t["check"].split(" (")[0].split(",")[0] for t in scene["targets"]}
+    assert any(c.startswith("latency reduction at 550") for c in checks), checks
+    assert any(c.startswith("PSNR drop") for c in checks), checks
+    assert any(c.startswith("Fig. 18") for c in checks), checks
+    for t in scene["targets"]:
+        assert t["ok"] in (True, False, None)
+        assert t["measured"]
+    parts = scene["analysis"]["parts"]
+    assert parts["baseline"]["download_ms"] > 0
+    assert 0 < scene["analysis"]["baseline_download_share"] < 1
     assert head["latency_reduction"] is not None
     assert head["fps"] > 0
     assert head["baseline_fps"] > 0
+    figs = {p.split("-fig")[1].split("-")[0] for p in scene["plots"]}
+    assert figs >= {"14", "15", "16", "17", "18", "19"}, scene["plots"]
     for plot in scene["plots"]:
         assert (out / plot).stat().st_size > 1000
     md = (out / "e2e.md").read_text()
     assert "Headline" in md
+    assert "## Targets" in md
     assert "simulated" in md
     assert "nerfhub bench e2e --quick" in md
