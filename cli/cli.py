@@ -282,8 +282,17 @@ def build_parser() -> argparse.ArgumentParser:
             type=int,
             default=0,
             metavar="N",
-            help="parallel width workers (default: one per width, <= CPU count; "
-            "1 = in this process)",
+            help="local worker processes for the independent jobs (a Dask LocalCluster; "
+            "default: one per CPU, at most 16; 1 = everything in this process)",
+        )
+        p.add_argument(
+            "--scheduler",
+            default=None,
+            metavar="ADDR",
+            help="run the independent jobs (per width: SMF fine-tuning, the baseline, "
+            "NSGA-II profiling) on the Dask cluster of this scheduler (tcp://HOST:PORT, "
+            "as `dask scheduler` prints) instead of local processes; its workers must see "
+            "STORE at the same path (docs/deploy-dask.md)",
         )
         p.add_argument(
             "--exact",

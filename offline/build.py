@@ -4,7 +4,9 @@
 inside the store: ``train/`` (the training run: model, baseline, checkpoints; resumable)
 and ``profile/`` (the evaluation memo, G-buffers, plots, the last report). Each stage
 resumes after a crash or Ctrl-C: training from its checkpoints, profiling from its memo;
-the catalog is published last, atomically.
+the catalog is published last, atomically. The independent jobs (per width: SMF, the
+baseline, NSGA-II) run on a Dask cluster or local worker processes (``offline/distributed.py``);
+only this process writes the store.
 """
 
 from __future__ import annotations
@@ -17,6 +19,7 @@ from typing import Any
 from nerfhub.atomic import atomic_write_text
 from nerfhub.cache.schema import check_scene_name
 from nerfhub.errors import InputError
+from nerfhub.offline.distributed import Jobs
 from nerfhub.offline.profile import ProfileConfig, SceneProfile, profile_scene
 from nerfhub.offline.representation import Representation
 
@@ -97,8 +100,13 @@ def profile_stored(
     progress: Callable[[str, int, int], None] | None = None,
     log: Callable[[str], None] = print,
     provenance: dict[str, Any] | None = None,
+    jobs: Jobs | None = None,
 ) -> dict[str, Any]:
-    """(Re)profile a trained scene of the store, encode its variants, publish the catalog."""
+    """(Re)profile a trained scene of the store, encode its variants, publish the catalog.
+
+    The per-width jobs run on ``jobs`` when given (``profile_scene``); the catalog is
+    published here, by this process alone, once every job's result is in.
+    """
     from nerfhub.offline.plots import plot_fronts, plot_indicators
     from nerfhub.offline.publish import publish_scene
 
@@ -118,6 +126,7 @@ def profile_stored(
         config,
         progress=progress,
         log=log,
+        jobs=jobs,
     )
     model = Representation.load(model_dir)
     baseline = Representation.load(baseline_dir) if has_baseline else None

@@ -1,12 +1,13 @@
 """Profiling a trained scene: one quality–size front per MLP width (paper §3.3).
 
 ``profile_scene`` samples the views (§3.3.2), renders the highest-quality references,
-scores the baseline, then runs one NSGA-II search per width — the widths in parallel worker
-processes (MLP-based parallelism, §3.3.1) — and, with ``exact``, the exhaustive front of
-every width for comparison (``offline/search.py`` says why 360 candidates suffice).
-Evaluations go through one memo on disk (``offline/memo.py``) that every worker shares, so
-an interrupted run resumes where it stopped: the seeded searches replay and every
-configuration already evaluated is a lookup.
+scores the baseline, then runs one NSGA-II search per width — the widths as parallel jobs
+(MLP-based parallelism, §3.3.1) on a Dask cluster or local worker processes
+(``offline/distributed.py``) — and, with ``exact``, the exhaustive front of every width for
+comparison (``offline/search.py`` says why 360 candidates suffice). Evaluations go through
+one memo on disk (``offline/memo.py``) that every worker shares, so an interrupted run — or
+a job whose worker was lost and which the cluster re-runs — resumes where it stopped: the
+seeded searches replay and every configuration already evaluated is a lookup.
 """
 
 from __future__ import annotations
@@ -14,7 +15,6 @@ from __future__ import annotations
 import multiprocessing
 import time
 from collections.abc import Callable, Sequence
-from concurrent.futures import Future, ProcessPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -23,6 +23,7 @@ import numpy as np
 
 from nerfhub.errors import InputError
 from nerfhub.offline.camera import Camera
+from nerfhub.offline.distributed import Jobs, report
 from nerfhub.offline.encode import Knobs, baseline_knobs
 from nerfhub.offline.memo import Memo, VariantCosts, memo_folder, representation_fingerprint
 from nerfhub.offline.pareto import Indicators, thin_front
@@ -53,7 +54,8 @@ class ProfileConfig:
     search: SearchConfig = field(default_factory=SearchConfig)
     #: training views sampled for quality (paper §3.3.2: 10 suffice)
     views: int = DEFAULT_VIEWS
-    #: parallel width workers; 0 = one per width, at most the CPU count
+    #: local worker processes; 0 = one per width, at most the CPU count; 1 = in this
+    #: process (ignored when the jobs run on a given Dask cluster)
     workers: int = 0
     #: compute the exhaustive front of every width too
     exact: bool = False
@@ -180,17 +182,26 @@ class _Context:
 
 
 _CTX: _Context | None = None
-_QUEUE: Any = None
-
-
-def _init_worker(spec: _Spec, queue: Any) -> None:
-    global _CTX, _QUEUE
-    _CTX, _QUEUE = _Context(spec), queue
+_SINK: Callable[[tuple[Any, ...]], None] | None = None
+_CONTEXTS: dict[str, _Context] = {}  # per worker process: one per profiled model and views
 
 
 def _report(msg: tuple[Any, ...]) -> None:
-    if _QUEUE is not None:
-        _QUEUE.put(msg)
+    if _SINK is not None:
+        _SINK(msg)
+
+
+def _worker_job(spec: _Spec, task: tuple[Any, ...], topic: str) -> Any:
+    """``_job`` on a Dask worker: the context is built once per worker and memo."""
+    global _CTX, _SINK
+    ctx = _CONTEXTS.get(spec.memo_dir)
+    if ctx is None:
+        ctx = _CONTEXTS[spec.memo_dir] = _Context(spec)
+    _CTX, _SINK = ctx, lambda msg: report(topic, msg)
+    try:
+        return _job(task)
+    finally:
+        _CTX, _SINK = None, None
 
 
 def _job(task: tuple[Any, ...]) -> Any:
@@ -269,10 +280,13 @@ def profile_scene(
     *,
     progress: ProgressFn | None = None,
     log: Callable[[str], None] = print,
+    jobs: Jobs | None = None,
 ) -> SceneProfile:
     """Profile every width of a trained model (and score its baseline).
 
     ``progress(what, done, total)`` is called as generations and exact parts complete.
+    The per-width jobs run on ``jobs`` when given, else on a ``LocalCluster`` of
+    ``config.workers`` processes for the duration, or in this process with one worker.
     """
     t0 = time.perf_counter()
     model = Representation.load(model_dir)
@@ -295,7 +309,7 @@ def profile_scene(
     )
     ctx = _Context(spec)
     try:
-        return _profile(ctx, spec, views, model, config, progress, log, t0)
+        return _profile(ctx, spec, views, model, config, progress, log, t0, jobs)
     finally:
         ctx.memo.close()
 
@@ -309,6 +323,7 @@ def _profile(
     progress: ProgressFn | None,
     log: Callable[[str], None],
     t0: float,
+    jobs: Jobs | None,
 ) -> SceneProfile:
     widths = model.widths
 
@@ -343,6 +358,7 @@ def _profile(
         n_workers,
         config.search.max_generations,
         progress,
+        jobs,
     )
 
     out: dict[int, WidthProfile] = {}
@@ -380,9 +396,10 @@ def _run(
     n_workers: int,
     max_gen: int,
     progress: ProgressFn | None,
+    jobs: Jobs | None,
 ) -> tuple[dict[int, Any], dict[int, Any]]:
     """Run the searches (and the exact work: parts first, then the per-width fronts)."""
-    global _CTX, _QUEUE
+    global _CTX, _SINK
     prog = progress or (lambda *a: None)
     total_gen = max_gen * len(searches)
     n_exact = len(exact_parts) + len(exact_fronts)
@@ -400,14 +417,8 @@ def _run(
 
     results: dict[int, Any] = {}
     exact: dict[int, Any] = {}
-    if n_workers <= 1:
-        _CTX = ctx
-
-        class _Direct:
-            def put(self, msg: tuple[Any, ...]) -> None:
-                handle(msg)
-
-        _QUEUE = _Direct()
+    if jobs is None and n_workers <= 1:
+        _CTX, _SINK = ctx, handle
         try:
             for t in searches:
                 results[t[1]] = _job(t)
@@ -416,41 +427,30 @@ def _run(
             for t in exact_fronts:
                 exact[t[1]] = _job(t)
         finally:
-            _CTX, _QUEUE = None, None
+            _CTX, _SINK = None, None
         return results, exact
 
-    mp = multiprocessing.get_context("spawn")
-    with mp.Manager() as manager:
-        queue = manager.Queue()
-        with ProcessPoolExecutor(
-            n_workers, mp_context=mp, initializer=_init_worker, initargs=(spec, queue)
-        ) as pool:
-            futs: dict[Future[Any], tuple[Any, ...]] = {
-                pool.submit(_job, t): t for t in searches + exact_parts
+    own = jobs is None
+    cluster = Jobs.open(None, n_workers) if jobs is None else jobs
+    try:
+        shared = cluster.share(spec)
+        futures = {
+            cluster.submit(_worker_job, shared, t, key=f"profile-{t[0]}-{t[1]}"): t
+            for t in searches + exact_parts
+        }
+        for t, value in cluster.gather(futures, handle):
+            if t[0] == "search":
+                results[t[1]] = value
+        if exact_fronts:  # after every part: the encodes are memoized, the fronts cheap
+            futures = {
+                cluster.submit(_worker_job, shared, t, key=f"profile-exact-{t[1]}"): t
+                for t in exact_fronts
             }
-            pending_fronts = list(exact_fronts)
-            parts_left = len(exact_parts)
-            while futs:
-                done = [f for f in futs if f.done()]
-                while not queue.empty():
-                    handle(queue.get())
-                for f in done:
-                    t = futs.pop(f)
-                    value = f.result()
-                    if t[0] == "search":
-                        results[t[1]] = value
-                    elif t[0] == "exact":
-                        exact[t[1]] = value
-                    else:
-                        parts_left -= 1
-                if parts_left == 0 and pending_fronts:  # encodes memoized: fronts are cheap
-                    for t in pending_fronts:
-                        futs[pool.submit(_job, t)] = t
-                    pending_fronts = []
-                if not done:
-                    time.sleep(0.05)
-            while not queue.empty():
-                handle(queue.get())
+            for t, value in cluster.gather(futures, handle):
+                exact[t[1]] = value
+    finally:
+        if own:
+            cluster.close()
     return results, exact
 
 

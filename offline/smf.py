@@ -10,7 +10,10 @@ it (``FeatureAtlas.from_float`` → ``truncate_bits`` → ``as_float``).
 
 Jobs run in the order ``d = 1..D``, then widths ascending; job ``(w, d)``'s step ``i`` draws
 its batch from ``numpy.random.default_rng([seed, w, d, i])``, so a run resumed from a
-checkpoint gives the same MLPs as an uninterrupted one.
+checkpoint gives the same MLPs as an uninterrupted one. Each job starts from
+``master.sliced(w)`` with a fresh Adam state, so the jobs are independent: ``only`` runs a
+subset of them, and ``smf_job`` runs one as a Dask task with its own checkpoint
+(``offline/distributed.py``) — the same MLP as in the sequential loop.
 """
 
 from __future__ import annotations
@@ -27,6 +30,7 @@ from numpy.typing import NDArray
 from nerfhub.errors import InputError
 from nerfhub.offline.atlas import FeatureAtlas, truncate_bits
 from nerfhub.offline.checkpoint import Checkpointer, TrainingDiverged, leaves, restore_like
+from nerfhub.offline.distributed import report
 from nerfhub.offline.mlp import N_FEATURES, MLPWeights, weights_as_dict, weights_from_dict
 from nerfhub.offline.pixels import PixelSet, check_texel_range, pixel_psnr, render_pixels
 from nerfhub.offline.texture_train import (
@@ -163,6 +167,7 @@ def finetune_smf(
     config: SMFConfig,
     progress: Progress | None = None,
     checkpointer: Checkpointer | None = None,
+    only: Sequence[tuple[int, int]] | None = None,
 ) -> dict[tuple[int, int], MLPWeights]:
     """Fine-tune ``master.sliced(w)`` on the ``d``-bit atlas for every width and d ≤ D.
 
@@ -175,9 +180,11 @@ def finetune_smf(
         config: steps, learning rate, batch, seed, D.
         progress: ``progress(done, total, {"width", "bits", "loss", "psnr"})``.
         checkpointer: resume from it when it holds a state; save regularly.
+        only: run just these ``(width, bits)`` jobs (each gives what the full run gives).
 
     Returns:
-        ``{(width, bits): MLPWeights}`` for bits 1..D — ``SlimmableMLP.finetuned``.
+        ``{(width, bits): MLPWeights}`` for bits 1..D — ``SlimmableMLP.finetuned`` (for
+        ``only``'s jobs when given).
     """
     import jax
     import jax.numpy as jnp
@@ -185,15 +192,22 @@ def finetune_smf(
     ws = tuple(sorted({int(w) for w in widths}))
     if not ws or ws[0] < 1 or ws[-1] > master.width:
         raise InputError(f"widths {tuple(widths)} must lie in 1..{master.width}")
-    tables = {d: truncated_features(features, alpha, d) for d in range(1, config.max_bits + 1)}
-    check_texel_range(pixels, tables[1].shape[0])
     jobs = [(w, d) for d in range(1, config.max_bits + 1) for w in ws]
+    if only is not None:
+        unknown = set(only) - set(jobs)
+        if unknown:
+            raise InputError(f"SMF jobs {sorted(unknown)} are not among {jobs}")
+        jobs = [j for j in jobs if j in set(only)]
+    bits = sorted({d for _, d in jobs} | {config.max_bits})
+    tables = {d: truncated_features(features, alpha, d) for d in bits}
+    check_texel_range(pixels, tables[config.max_bits].shape[0])
     per, total = config.steps, config.steps * len(jobs)
     fingerprint = json.loads(
         json.dumps(
             {
                 "config": {k: v for k, v in asdict(config).items() if k != "checkpoint_every"},
                 "widths": list(ws),
+                **({} if only is None else {"jobs": [list(j) for j in jobs]}),
                 "n_pixels": pixels.n_pixels,
                 "data": _digest(tables[config.max_bits], *weights_as_dict(master).values()),
             }
@@ -269,6 +283,45 @@ def finetune_smf(
         except InputError as exc:
             raise TrainingDiverged(f"SMF ({w}, {d} bits) ended non-finite: {exc}", total) from exc
     return out
+
+
+def smf_jobs(widths: Sequence[int], config: SMFConfig) -> list[tuple[int, int]]:
+    """The independent ``(width, bits)`` jobs of ``finetune_smf``, in its order."""
+    ws = sorted({int(w) for w in widths})
+    return [(w, d) for d in range(1, config.max_bits + 1) for w in ws]
+
+
+def smf_job(
+    inputs: dict[str, Any],
+    width: int,
+    bits: int,
+    config: SMFConfig,
+    work_dir: str,
+    topic: str | None = None,
+) -> dict[str, NDArray]:
+    """One ``(width, bits)`` job as a Dask task: resumes from (and saves to) its own
+    checkpoint ``work_dir/smf-wW-dD.ckpt.npz``, reports ``("smf", w, d, done, total,
+    info)`` events, returns the MLP's arrays (``weights_as_dict``).
+
+    ``inputs``: ``pixels``, ``features``, ``master``, ``widths``, ``alpha`` of
+    ``finetune_smf``.
+    """
+
+    def progress(done: int, total: int, info: dict[str, Any]) -> None:
+        report(topic, ("smf", width, bits, done, total, info))
+
+    out = finetune_smf(
+        inputs["pixels"],
+        inputs["features"],
+        inputs["master"],
+        inputs["widths"],
+        inputs["alpha"],
+        config,
+        progress=progress,
+        checkpointer=Checkpointer(work_dir, f"smf-{_key(width, bits)}"),
+        only=[(width, bits)],
+    )
+    return weights_as_dict(out[(width, bits)])
 
 
 def smf_gains(

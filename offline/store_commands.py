@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
+import multiprocessing
 from dataclasses import replace
 from typing import Any
 
@@ -11,6 +13,7 @@ from nerfhub.atomic import atomic_write_text
 from nerfhub.errors import InputError
 from nerfhub.offline.build import profile_stored, scene_work
 from nerfhub.offline.commands import _stage_bars
+from nerfhub.offline.distributed import Jobs, check_address
 from nerfhub.offline.profile import ProfileConfig
 from nerfhub.offline.progress import progress_bar
 from nerfhub.offline.search import SearchConfig
@@ -21,6 +24,22 @@ def _profile_config(args: argparse.Namespace, seed: int) -> ProfileConfig:
         raise InputError(f"--workers must be >= 0, got {args.workers}")
     search = SearchConfig(pop_size=args.population, max_generations=args.generations, seed=seed)
     return ProfileConfig(search=search, views=args.views, workers=args.workers, exact=args.exact)
+
+
+#: the default LocalCluster's size cap (the build has at most widths x bits + 1 jobs at once)
+MAX_LOCAL_WORKERS = 16
+
+
+def _jobs(args: argparse.Namespace) -> Jobs | None:
+    """Where the independent jobs run: ``--scheduler``'s cluster, a LocalCluster of
+    ``--workers`` processes, or nothing (this process) with ``--workers 1``. Opened before
+    anything is written, so a bad address leaves the store untouched."""
+    if args.scheduler is not None:
+        check_address(args.scheduler)
+        return Jobs.open(args.scheduler)
+    if args.workers == 1:
+        return None
+    return Jobs.open(None, args.workers or min(multiprocessing.cpu_count(), MAX_LOCAL_WORKERS))
 
 
 def _bars() -> Any:
@@ -74,12 +93,21 @@ def _summary(report: dict[str, Any]) -> str:
 def cmd_profile(args: argparse.Namespace) -> int:
     config = _profile_config(args, args.seed)
     on_progress, close = _bars()
-    try:
-        report = profile_stored(
-            args.store, args.name, config, report_path=args.report, progress=on_progress
-        )
-    finally:
-        close()
+    with contextlib.ExitStack() as stack:
+        jobs = _jobs(args)
+        if jobs is not None:
+            stack.enter_context(jobs)
+        try:
+            report = profile_stored(
+                args.store,
+                args.name,
+                config,
+                report_path=args.report,
+                progress=on_progress,
+                jobs=jobs,
+            )
+        finally:
+            close()
     print(_summary(report))
     return 0
 
@@ -97,22 +125,32 @@ def cmd_build(args: argparse.Namespace) -> int:
         config = replace(config, baseline=False)
     pconfig = _profile_config(args, config.seed)
     work = scene_work(args.store, args.name)
-    report = train_scene(
-        args.data_dir, work / "train", config, restart=args.restart, progress=_stage_bars()
-    )
-    print(format_report(report))
-    on_progress, close = _bars()
-    try:
-        prof = profile_stored(
-            args.store,
-            args.name,
-            pconfig,
-            report_path=args.report,
-            progress=on_progress,
-            provenance={"preset": config.preset, "dataset": str(args.data_dir)},
+    with contextlib.ExitStack() as stack:
+        jobs = _jobs(args)
+        if jobs is not None:
+            stack.enter_context(jobs)
+        report = train_scene(
+            args.data_dir,
+            work / "train",
+            config,
+            restart=args.restart,
+            progress=_stage_bars(),
+            jobs=jobs,
         )
-    finally:
-        close()
+        print(format_report(report))
+        on_progress, close = _bars()
+        try:
+            prof = profile_stored(
+                args.store,
+                args.name,
+                pconfig,
+                report_path=args.report,
+                progress=on_progress,
+                provenance={"preset": config.preset, "dataset": str(args.data_dir)},
+                jobs=jobs,
+            )
+        finally:
+            close()
     print(_summary(prof))
     if args.report is not None:
         atomic_write_text(args.report, json.dumps(dict(prof, training=report), indent=1))

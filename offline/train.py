@@ -11,8 +11,12 @@ on the same geometry, and writes both as representation folders::
 
 Every stage is resumable: the field, texel, baseline and SMF loops checkpoint (their
 random choices derive from (seed, step), so a resumed run equals a straight one), and the
-surface is cached. ``work/config.json`` pins the settings; rerunning with other settings
-is refused rather than silently mixing two runs.
+surface is cached. Given ``jobs`` (a Dask cluster or local worker processes,
+``offline/distributed.py``), the independent jobs after the texels — the baseline's
+training and every ``(width, bits)`` SMF job — run there in parallel, each with its own
+checkpoint, and give the same model and baseline as the sequential loops.
+``work/config.json`` pins the settings; rerunning with other settings is refused rather
+than silently mixing two runs.
 """
 
 from __future__ import annotations
@@ -34,18 +38,19 @@ from nerfhub.errors import InputError
 from nerfhub.offline.atlas import FeatureAtlas
 from nerfhub.offline.checkpoint import Checkpointer
 from nerfhub.offline.dataset import SceneDataset, load_dataset
+from nerfhub.offline.distributed import Jobs, report
 from nerfhub.offline.field import FieldResult, train_field
 from nerfhub.offline.mesh import Mesh
 from nerfhub.offline.metrics import psnr, ssim
-from nerfhub.offline.mlp import SlimmableMLP
+from nerfhub.offline.mlp import MLPWeights, SlimmableMLP, weights_from_dict
 from nerfhub.offline.pixels import build_pixel_set
 from nerfhub.offline.presets import TrainConfig
 from nerfhub.offline.render import SceneRenderer
 from nerfhub.offline.representation import Representation
-from nerfhub.offline.smf import finetune_smf
+from nerfhub.offline.smf import finetune_smf, smf_job, smf_jobs
 from nerfhub.offline.space import SceneSpace, space_for
 from nerfhub.offline.surface import TexelMesh, build_surface, face_centroids, texel_neighbours
-from nerfhub.offline.texture_train import train_texels
+from nerfhub.offline.texture_train import TexelTrainConfig, TexelTrainResult, train_texels
 
 #: A progress sink: ``(stage, done, total, info)``; the CLI draws bars from it.
 Progress = Callable[[str, int, int, dict[str, Any]], None]
@@ -271,8 +276,12 @@ def train_scene(
     restart: bool = False,
     progress: Progress | None = None,
     log: Callable[[str], None] = print,
+    jobs: Jobs | None = None,
 ) -> dict[str, Any]:
-    """Train the model (and the baseline) of one dataset; returns the report."""
+    """Train the model (and the baseline) of one dataset; returns the report.
+
+    With ``jobs``, the baseline and the SMF jobs run on that cluster (module docstring).
+    """
     import shutil
 
     config = config.with_seed().validate()
@@ -353,17 +362,32 @@ def train_scene(
         texels.features.reshape(surface.atlas_height, surface.atlas_width, 8), used
     )
     t = time.perf_counter()
-    tuned = finetune_smf(
-        pixels,
-        atlas.as_float().reshape(-1, 8),
-        texels.master,
-        texels.widths,
-        used.reshape(-1),
-        config.smf,
-        progress=bar("smf"),
-        checkpointer=Checkpointer(work, "smf"),
-    )
-    timings["smf_s"] = time.perf_counter() - t
+    base_cfg = replace(config.texels, progressive=False)
+    base: TexelTrainResult | None = None
+    if jobs is None:
+        tuned = finetune_smf(
+            pixels,
+            atlas.as_float().reshape(-1, 8),
+            texels.master,
+            texels.widths,
+            used.reshape(-1),
+            config.smf,
+            progress=bar("smf"),
+            checkpointer=Checkpointer(work, "smf"),
+        )
+        timings["smf_s"] = time.perf_counter() - t
+    else:
+        smf_inputs = {
+            "pixels": pixels,
+            "features": atlas.as_float().reshape(-1, 8),
+            "master": texels.master,
+            "widths": texels.widths,
+            "alpha": used.reshape(-1),
+        }
+        base_inputs = (pixels, surface.n_texels, init, neighbours)
+        tuned, base = _parallel_jobs(
+            jobs, work, config, base_cfg, smf_inputs, base_inputs, progress, timings
+        )
     meta = {
         "preset": config.preset,
         "seed": config.seed,
@@ -383,18 +407,18 @@ def train_scene(
 
     baseline = None
     if config.baseline:
-        t = time.perf_counter()
-        base_cfg = replace(config.texels, progressive=False)
-        base = train_texels(
-            pixels,
-            surface.n_texels,
-            init,
-            base_cfg,
-            progress=bar("baseline"),
-            neighbours=neighbours,
-            checkpointer=Checkpointer(work, "baseline"),
-        )
-        timings["baseline_s"] = time.perf_counter() - t
+        if base is None:
+            t = time.perf_counter()
+            base = train_texels(
+                pixels,
+                surface.n_texels,
+                init,
+                base_cfg,
+                progress=bar("baseline"),
+                neighbours=neighbours,
+                checkpointer=Checkpointer(work, "baseline"),
+            )
+            timings["baseline_s"] = time.perf_counter() - t
         base_atlas = FeatureAtlas.from_float(
             base.features.reshape(surface.atlas_height, surface.atlas_width, 8), used
         )
@@ -437,6 +461,69 @@ def train_scene(
     timings["eval_s"] = time.perf_counter() - t
     atomic_write_text(report_path, json.dumps(report, indent=1))
     return report
+
+
+def baseline_job(
+    inputs: tuple[Any, ...], config: TexelTrainConfig, work_dir: str, topic: str | None = None
+) -> TexelTrainResult:
+    """The baseline's training as a Dask task (its own checkpoint in ``work_dir``)."""
+    pixels, n_texels, init, neighbours = inputs
+    return train_texels(
+        pixels,
+        n_texels,
+        init,
+        config,
+        progress=lambda i, n, info: report(topic, ("baseline", i, n, info)),
+        neighbours=neighbours,
+        checkpointer=Checkpointer(work_dir, "baseline"),
+    )
+
+
+def _parallel_jobs(
+    jobs: Jobs,
+    work: Path,
+    config: TrainConfig,
+    base_cfg: TexelTrainConfig,
+    smf_inputs: dict[str, Any],
+    base_inputs: tuple[Any, ...],
+    progress: Progress,
+    timings: dict[str, float],
+) -> tuple[dict[tuple[int, int], MLPWeights], TexelTrainResult | None]:
+    """The baseline and every SMF ``(width, bits)`` job at once on ``jobs`` (paper §3.1.2:
+    each job fine-tunes its own copy of the master, so none waits for another)."""
+
+    t = time.perf_counter()
+    futures: dict[Any, tuple[Any, ...]] = {}
+    if config.baseline:  # the longest job first
+        shared_base = jobs.share(base_inputs)
+        futures[jobs.submit(baseline_job, shared_base, base_cfg, str(work), key="baseline")] = (
+            "baseline",
+        )
+    shared = jobs.share(smf_inputs)
+    smf = smf_jobs(smf_inputs["widths"], config.smf)
+    for w, d in smf:
+        fut = jobs.submit(smf_job, shared, w, d, config.smf, str(work), key=f"smf-w{w}-d{d}")
+        futures[fut] = ("smf", w, d)
+    smf_done: dict[tuple[int, int], int] = {}
+    smf_total = config.smf.steps * len(smf)
+
+    def on_event(ev: tuple[Any, ...]) -> None:
+        if ev[0] == "smf":
+            smf_done[(ev[1], ev[2])] = ev[3]
+            progress("smf", sum(smf_done.values()), smf_total, ev[5])
+        else:
+            progress("baseline", ev[1], ev[2], ev[3])
+
+    tuned: dict[tuple[int, int], MLPWeights] = {}
+    base: TexelTrainResult | None = None
+    for tag, value in jobs.gather(futures, on_event):
+        if tag[0] == "baseline":
+            base = value
+            timings["baseline_s"] = time.perf_counter() - t
+        else:
+            tuned[(tag[1], tag[2])] = weights_from_dict(value)
+    timings["smf_s"] = time.perf_counter() - t  # wall clock of the parallel block
+    return {k: tuned[k] for k in smf}, base
 
 
 def _save_npz(path: Path, **arrays: Any) -> None:
