@@ -59,9 +59,12 @@ export function hex(buffer) {
 
 /**
  * Fetch the manifest's four blobs in parallel; `onProgress(received, total)` as bytes
- * arrive. Verifies every blob's sha256. Returns {role: ArrayBuffer} and the byte count.
+ * arrive. Verifies every blob's sha256; `onBlob(role, ArrayBuffer)` is called as soon as
+ * one is verified (the viewer starts decoding it while the others still download) and
+ * what it returns is kept. Returns {buffers: {role: ArrayBuffer}, bytes, results: {role:
+ * onBlob's answer}}.
  */
-export async function fetchAssets(manifest, onProgress = () => {}) {
+export async function fetchAssets(manifest, onProgress = () => {}, onBlob = null) {
   const assets = manifest.assets || {};
   for (const role of ROLES) {
     if (!assets[role] || !assets[role].url) throw new Error(`The manifest lacks the ${role} asset`);
@@ -108,10 +111,17 @@ export async function fetchAssets(manifest, onProgress = () => {}) {
       err.kind = 'hash';
       throw err;
     }
-    return [role, bytes.buffer];
+    const result = onBlob ? onBlob(role, bytes.buffer) : null;
+    // a decode that fails before the others have arrived must not be an unhandled rejection
+    if (result && typeof result.catch === 'function') result.catch(() => {});
+    return [role, bytes.buffer, result];
   };
-  const results = await Promise.all(ROLES.map(one));
-  return { buffers: Object.fromEntries(results), bytes: ROLES.reduce((s, r) => s + got[r], 0) };
+  const done = await Promise.all(ROLES.map(one));
+  return {
+    buffers: Object.fromEntries(done.map(([r, b]) => [r, b])),
+    bytes: ROLES.reduce((s, r) => s + got[r], 0),
+    results: Object.fromEntries(done.map(([r, , x]) => [r, x])),
+  };
 }
 
 let draco = null;
@@ -121,6 +131,21 @@ function dracoLoader() {
     draco.setDecoderPath(DRACO_PATH);
   }
   return draco;
+}
+
+/** Fetch and compile the Draco decoder (WASM, in its worker) now, while the manifest and
+ * the blobs are still on their way, instead of when the geometry has arrived. */
+export function preloadDecoders() {
+  try {
+    dracoLoader().preload();
+  } catch { /* decodeGeometry reports a decoder that cannot load */ }
+}
+
+/** The decoding of one verified blob, by role: Draco, PNG, PNG, JSON. */
+export function decodeBlob(role, buffer) {
+  if (role === 'geometry') return decodeGeometry(buffer);
+  if (role === 'mlp') return Promise.resolve().then(() => decodeMLP(buffer));
+  return decodePNG(buffer, role);
 }
 
 /** Draco bytes -> BufferGeometry with position and uv. */

@@ -2,7 +2,7 @@
 // MobileNeRF, measure fps, run the smoothness benchmark. See client/README.md.
 import * as THREE from 'three';
 import { DeferredRenderer, featureTexture } from './renderer.js';
-import { fetchManifest, fetchAssets, decodeGeometry, decodePNG, decodeMLP, getJSON } from './loader.js';
+import { fetchManifest, fetchAssets, decodeBlob, preloadDecoders, getJSON } from './loader.js';
 import { deviceClass } from './device.js';
 import { fromRecord, resized, meanPose, ViewControls } from './camera.js';
 import { measure, postReport, recordRun, recordedRun, userAgentLabel } from './bench.js';
@@ -210,19 +210,22 @@ async function load({ pinned = null, initial = false } = {}) {
     ui.hideLoad();
     return;
   }
-  const [cameras, { buffers, bytes }] = await Promise.all([
+  // every blob is decoded as soon as it has arrived and been verified, while the others
+  // still download; what is left after the last one is the decode part of the latency
+  const [cameras, { bytes, results }] = await Promise.all([
     loadCameras(),
-    fetchAssets(manifest, (got, total) => { if (seq === state.loadSeq && !state.failed) ui.showLoad(got, total); }),
+    fetchAssets(
+      manifest,
+      (got, total) => { if (seq === state.loadSeq && !state.failed) ui.showLoad(got, total); },
+      decodeBlob,
+    ),
   ]);
   const tFetched = performance.now();
   if (seq !== state.loadSeq) return;
   ui.loadStatus('decoding…');
-  const [geometry, img0, img1] = await Promise.all([
-    decodeGeometry(buffers.geometry),
-    decodePNG(buffers.feat0, 'feat0'),
-    decodePNG(buffers.feat1, 'feat1'),
-  ]);
-  const mlp = decodeMLP(buffers.mlp);
+  const [geometry, img0, img1, mlp] = await Promise.all(
+    ['geometry', 'feat0', 'feat1', 'mlp'].map((role) => results[role]),
+  );
   if (img0.width !== img1.width || img0.height !== img1.height) {
     throw new Error(`The feature textures differ in size (${img0.width}×${img0.height} vs ${img1.width}×${img1.height})`);
   }
@@ -422,6 +425,7 @@ function createRenderer() {
 }
 
 async function start() {
+  preloadDecoders(); // the Draco decoder loads while the manifest and the blobs do
   const qtolIn = document.getElementById('qtol');
   const fpsIn = document.getElementById('fps-target');
   if (params.get('qtol') !== null) qtolIn.value = params.get('qtol');
