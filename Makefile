@@ -1,6 +1,6 @@
 # The two commands of the README's quick start are `make demo` and `make test`; each sets
 # up what it needs by itself (scripts/setup.sh is idempotent and quick when nothing changed).
-.PHONY: setup demo test lint typecheck unit bench bench-renderer bench-training bench-profile bench-negotiation bench-server bench-e2e clean
+.PHONY: setup demo test lint typecheck unit bench bench-all bench-renderer bench-training bench-profile bench-negotiation bench-server bench-e2e clean
 
 VENV := .venv/bin
 
@@ -66,7 +66,11 @@ bench-e2e: setup $(STORES)/lego/catalogs/lego.json $(STORES)/fern/catalogs/fern.
 	mkdir -p docs/results
 	cp $(E2E_OUT)/e2e.md $(E2E_OUT)/*.png docs/results/
 
-bench: bench-renderer bench-training bench-profile bench-negotiation bench-server bench-e2e
+# `make bench` is the end-to-end report (issue 7: from scratch, stores included);
+# `make bench-all` runs every benchmark (several hours on 2 cores)
+bench: bench-e2e
+
+bench-all: bench-renderer bench-training bench-profile bench-negotiation bench-server bench-e2e
 
 clean:
 	rm -rf .venv client/node_modules .pytest_cache .mypy_cache .ruff_cache
