@@ -3,11 +3,21 @@
 Every call that touches the disk runs in the default executor (STYLE §5); prepared
 catalogs are cached per scene and reused until the scene's ref changes (checked at most
 every ``ttl`` seconds, with one ``stat``).
+
+Blobs are verified like the edge verifies its cache: a store file is hashed the first time
+it is served after each start and whenever its ``stat`` signature (size, inode, mtime,
+ctime) changes; a file that no longer hashes to its name is never served (500
+:class:`CorruptBlob`, logged and counted as ``corrupt_detected`` in ``/admin/cache``) until
+it is restored. A large blob's signature is checked on every request (one ``stat`` beside
+the ``open`` that serves it); a small one is answered from its verified bytes in memory and
+its file re-checked at most every :data:`RECHECK_S` seconds, only to report a change.
 """
 
 from __future__ import annotations
 
 import asyncio
+import hashlib
+import logging
 import os
 import time
 from collections import OrderedDict
@@ -20,7 +30,13 @@ from nerfhub.cache.catalog import Catalogs
 from nerfhub.cache.lut import LUTReport, LUTStore, LUTUpdate
 from nerfhub.cache.schema import check_scene_name
 from nerfhub.cache.store import BlobNotFound, BlobStore, check_sha256
+from nerfhub.errors import NerfhubError
 from nerfhub.server.negotiate import PreparedCatalog, prepare
+
+log = logging.getLogger("nerfhub.server.origin")
+
+#: a stat signature: size, inode, mtime and ctime (ns); a change of the bytes changes the ctime
+Signature = tuple[int, int, int, int]
 
 
 @dataclass(frozen=True)
@@ -43,6 +59,8 @@ class BlobFile:
     media_type: str = ""
     #: the whole blob in memory, for small blobs (answered without touching the disk)
     data: bytes | None = None
+    #: the file's stat signature when its bytes were verified (origin; None: not tracked)
+    signature: Signature | None = None
 
 
 #: blobs up to this size are kept in memory by the origin (MLPs, small textures): a request
@@ -78,6 +96,57 @@ def describe(sha: str, path: Path, small: int = SMALL_BLOB) -> BlobFile:
         return BlobFile(sha, path, size, sniff_media_type(fh.read(8)))
 
 
+#: seconds between two checks of a small blob's file (its bytes are served from memory)
+RECHECK_S = 1.0
+#: bytes read at a time when a blob is hashed
+_READ = 1 << 20
+
+
+class CorruptBlob(NerfhubError):  # noqa: N818 (names what happened)
+    """A store file does not hash to its name: the store is damaged (500; never served)."""
+
+    http_status = 500
+
+    def __init__(self, sha: str) -> None:
+        super().__init__(
+            f"blob {sha} in the store does not match its sha256; it is not served until "
+            "the file is restored (rebuild the scene with nerfhub build, or copy the blob back)"
+        )
+        self.sha256 = sha
+
+
+def signature(st: os.stat_result) -> Signature:
+    return (st.st_size, st.st_ino, st.st_mtime_ns, st.st_ctime_ns)
+
+
+def read_verified(
+    sha: str, path: Path, small: int = SMALL_BLOB
+) -> tuple[BlobFile | None, Signature]:
+    """``path`` described like :func:`describe` and hashed in the same pass (blocking: run
+    off-loop): the blob with its stat signature, or None with the signature when the bytes
+    do not hash to ``sha``."""
+    with open(path, "rb") as fh:
+        sig = signature(os.fstat(fh.fileno()))
+        h = hashlib.sha256()
+        head = b""
+        kept: list[bytes] | None = [] if sig[0] <= small else None
+        while chunk := fh.read(_READ):
+            h.update(chunk)
+            if not head:
+                head = chunk[:8]
+            if kept is not None:
+                kept.append(chunk)
+    if h.hexdigest() != sha:
+        return None, sig
+    data = b"".join(kept) if kept is not None else None
+    size = len(data) if data is not None else sig[0]
+    return BlobFile(sha, path, size, sniff_media_type(head), data, sig), sig
+
+
+def _stat_signature(path: Path) -> Signature:
+    return signature(os.stat(path))
+
+
 class BlobIndex:
     """What the origin learned of its immutable blobs: an LRU of :class:`BlobFile`, small
     ones with their bytes. A content-addressed blob never changes, so an entry stays true
@@ -88,6 +157,8 @@ class BlobIndex:
         self.budget = budget
         self.held = 0
         self._lru: OrderedDict[str, BlobFile] = OrderedDict()
+        #: sha -> when the entry's file was last found unchanged (time.monotonic())
+        self.checked: dict[str, float] = {}
 
     def get(self, sha: str) -> BlobFile | None:
         blob = self._lru.get(sha)
@@ -98,13 +169,16 @@ class BlobIndex:
     def put(self, blob: BlobFile) -> None:
         self.forget(blob.sha256)
         self._lru[blob.sha256] = blob
+        self.checked[blob.sha256] = time.monotonic()
         self.held += len(blob.data or b"")
         while len(self._lru) > self.entries or self.held > self.budget:
             _, old = self._lru.popitem(last=False)
+            self.checked.pop(old.sha256, None)
             self.held -= len(old.data or b"")
 
     def forget(self, sha: str) -> None:
         old = self._lru.pop(sha, None)
+        self.checked.pop(sha, None)
         if old is not None:
             self.held -= len(old.data or b"")
 
@@ -133,6 +207,10 @@ class OriginSource:
         self.ttl = ttl
         self.index = BlobIndex()
         self.small_blob = small_blob
+        # sha -> the signature of a store file found corrupt (refused without rehashing
+        # until the file changes)
+        self.corrupt: dict[str, Signature] = {}
+        self.counts = {"blobs_verified": 0, "corrupt_detected": 0}
         # device class -> (checked at, table)
         self._luts: dict[str, tuple[float, dict[str, dict[int, float]]]] = {}
         # name -> (ref stat key, checked at, catalog)
@@ -169,21 +247,54 @@ class OriginSource:
             self._cache[name] = (key, now, cat)
         return cat
 
-    def _blob(self, sha: str) -> BlobFile:
-        return describe(sha, self.store.path(sha), self.small_blob)  # BlobNotFound (404)
+    def _verify(self, sha: str) -> BlobFile:
+        """The store file of ``sha``, hashed (blocking: run off-loop)."""
+        path = self.store.path(sha)  # BlobNotFound (404)
+        bad = self.corrupt.get(sha)
+        if bad is not None and _stat_signature(path) == bad:
+            raise CorruptBlob(sha)
+        blob, sig = read_verified(sha, path, self.small_blob)
+        if blob is None:
+            if bad is None:
+                self.counts["corrupt_detected"] += 1
+                log.error("store blob %s does not match its sha256 (%s); not served", sha, path)
+            self.corrupt[sha] = sig
+            raise CorruptBlob(sha)
+        self.corrupt.pop(sha, None)
+        self.counts["blobs_verified"] += 1
+        return blob
 
     async def blob(self, sha256: str) -> BlobFile:
         sha = check_sha256(sha256)
         known = self.index.get(sha)
-        if known is not None:
-            return known
         loop = asyncio.get_running_loop()
+        if known is not None:
+            # small blobs go out from their verified bytes: their file is looked at only
+            # now and then; a large one is sent from the file, so it is checked each time
+            if known.data is not None and time.monotonic() - self.index.checked[sha] < RECHECK_S:
+                return known
+            try:
+                sig = await loop.run_in_executor(None, _stat_signature, known.path)
+            except FileNotFoundError:
+                sig = None
+            if sig is not None and sig == known.signature:
+                self.index.checked[sha] = time.monotonic()
+                return known
+            self.index.forget(sha)
         try:
-            blob = await loop.run_in_executor(None, self._blob, sha)
+            blob = await loop.run_in_executor(None, self._verify, sha)
         except FileNotFoundError:
             raise BlobNotFound(sha) from None
         self.index.put(blob)
         return blob
+
+    async def stats(self) -> dict[str, object]:
+        """What ``/admin/cache`` and ``/metrics`` report of an origin's blobs."""
+        return {
+            **self.counts,
+            "indexed": len(self.index.checked),
+            "corrupt": sorted(self.corrupt)[:20],
+        }
 
     def forget(self, sha256: str) -> None:
         """Drop what the index knows of a blob whose file has gone (a store sweep)."""

@@ -4,7 +4,9 @@ The manifest (DESIGN §4) is small JSON pointing at immutable blob URLs: the cho
 variant, why it was chosen, its predicted quality / size / fps / latency, and its assets
 with sha256 and sizes. It is the only negotiated response, so it carries ``Vary`` naming
 exactly the request headers negotiation consulted, a short ``max-age`` (the LUT it
-depends on evolves), and a strong ETag of its bytes for revalidation.
+depends on evolves), a strong ETag of its bytes for revalidation, and ``NeRF-Context``:
+the normalized context (:meth:`Context.cache_key`), for caches in front that key on the
+buckets rather than on raw header values (docs/serving.md § Caches in front).
 """
 
 from __future__ import annotations
@@ -22,6 +24,8 @@ from nerfhub.server.context import ACCEPT_CH, Context, parse_context
 from nerfhub.server.negotiate import Decision, negotiate
 from nerfhub.server.origin import SceneCatalog, Source
 
+#: the response header naming the normalized context of a manifest (Context.cache_key())
+CONTEXT_HEADER = "NeRF-Context"
 #: the query parameters ``GET /scenes/{name}`` understands
 QUERY = ("device", "qtol", "fps", "variant")
 MAX_QUERY_VALUE = 128
@@ -148,7 +152,10 @@ async def handle_scene(request: web.Request) -> web.Response:
         "Cache-Control": f"public, max-age={request.app[SETTINGS].manifest_max_age_s}",
         "Accept-CH": ACCEPT_CH,
         "Access-Control-Allow-Origin": "*",
-        "Access-Control-Expose-Headers": "ETag",
+        "Access-Control-Expose-Headers": "ETag, NeRF-Context",
+        # the normalized context the manifest was negotiated for: what a cache in front
+        # keys on (deploy/varnish/nerfhub.vcl computes the same and checks it)
+        CONTEXT_HEADER: ctx.cache_key(),
     }
     if vary:
         headers["Vary"] = ", ".join(vary)
