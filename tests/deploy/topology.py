@@ -279,14 +279,12 @@ class Topology:
     origin: Service
     edges: list[Service]
     varnish: Service
+    #: the throttling proxy between the edges and the origin, when asked for
+    proxy: Service | None = None
 
     @property
     def services(self) -> list[Service]:
-        return [self.varnish, *self.edges, self.origin]
-
-    def stop(self) -> None:
-        for s in self.services:
-            s.stop()
+        return [self.varnish, *self.edges, *([self.proxy] if self.proxy else []), self.origin]
 
     def admin(self, service: Service, path: str, body: object | None = None) -> Response:
         headers = {"Authorization": f"Bearer {TOKEN}"}
@@ -295,30 +293,50 @@ class Topology:
         headers["Content-Type"] = "application/json"
         return request(service.port, path, "POST", headers, json.dumps(body).encode())
 
+    def throttle(self, bps: int) -> None:
+        """Pace the proxy's blob transfers to ``bps`` bytes/s (0: unpaced)."""
+        assert self.proxy is not None
+        body = json.dumps({"bps": bps}).encode()
+        resp = request(
+            self.proxy.port, "/_throttle", "POST", {"Content-Type": "application/json"}, body
+        )
+        assert resp.status == 200
+
+
+def proxy_service(run: Path, upstream: Service, bps: int) -> Service:
+    port = free_port()
+    argv = [sys.executable, "-m", "tests.deploy.slow_origin", upstream.url, str(port), str(bps)]
+    return Service("proxy", argv, port, run / "proxy.log")
+
 
 @contextmanager
 def topology(
-    run: Path, store: Path, edges: int = 2, origin_url: str | None = None
+    run: Path, store: Path, edges: int = 2, proxy_bps: int | None = None
 ) -> Iterator[Topology]:
     """Origin, ``edges`` edges and Varnish, started in order and stopped in reverse.
 
-    ``origin_url``: the edges pull from there instead of the origin (a proxy in between).
+    ``proxy_bps``: the edges pull through a throttling proxy (:mod:`tests.deploy.slow_origin`)
+    paced to that many bytes/s.
     """
     run.mkdir(parents=True, exist_ok=True)
     origin = origin_service(run, store)
     started: list[Service] = []
     try:
         started.append(origin.start())
-        nodes = [
-            edge_service(run, f"edge{i}", origin_url or origin.url) for i in range(1, edges + 1)
-        ]
+        upstream = origin
+        proxy = None
+        if proxy_bps is not None:
+            proxy = proxy_service(run, origin, proxy_bps)
+            started.append(proxy.start())
+            upstream = proxy
+        nodes = [edge_service(run, f"edge{i}", upstream.url) for i in range(1, edges + 1)]
         for node in nodes:
             started.append(node.spawn())
         for node in nodes:
             node.wait_ready()
         varnish = varnish_service(run, nodes)
         started.append(varnish.start(timeout=90))
-        yield Topology(run, origin, nodes, varnish)
+        yield Topology(run, origin, nodes, varnish, proxy)
     finally:
         for s in reversed(started):
             s.stop()
