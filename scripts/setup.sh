@@ -2,7 +2,8 @@
 # Idempotent environment setup used by `make demo`, `make test` and the Dockerfile.
 #
 #   scripts/setup.sh            virtualenv + locked Python deps + nerfhub (editable) + client npm deps
-#   scripts/setup.sh --browser  ... and Debian's chromium for the browser tests (apt-get, as root)
+#   scripts/setup.sh --browser  ... and Debian's chromium for the browser tests and varnish for
+#                               the CDN topology tests (apt-get, as root)
 #   scripts/setup.sh --serve    lean serving node: only the server's locked deps (no JAX)
 #
 # Each step is skipped when its inputs (lock files, pyproject.toml, package-lock.json) are
@@ -68,6 +69,27 @@ if [ "$want_browser" = 1 ] && [ ! -x /usr/bin/chromium ]; then
     apt-get install -y -qq --no-install-recommends chromium >/dev/null
   else
     echo "setup.sh: /usr/bin/chromium is missing; as root run: apt-get install chromium" >&2
+    exit 2
+  fi
+fi
+
+# -- Debian's varnish for the CDN topology tests (tests/deploy; they run their own varnishd) --
+if [ "$want_browser" = 1 ] && [ ! -x /usr/sbin/varnishd ]; then
+  if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then
+    echo "==> apt-get install varnish"
+    export DEBIAN_FRONTEND=noninteractive
+    apt-get update -qq
+    apt-get install -y -qq --no-install-recommends varnish >/dev/null
+    # The package enables a system varnishd on port 6081; the tests start their own
+    # (foreground, temp working dir, free port), so stop and disable the system one.
+    if command -v systemctl >/dev/null 2>&1 && systemctl is-active --quiet varnish 2>/dev/null; then
+      systemctl stop varnish varnishncsa || true
+      systemctl disable varnish varnishncsa >/dev/null 2>&1 || true
+    elif [ -f /run/varnishd.pid ]; then
+      kill "$(cat /run/varnishd.pid)" 2>/dev/null || true
+    fi
+  else
+    echo "setup.sh: /usr/sbin/varnishd is missing; as root run: apt-get install varnish" >&2
     exit 2
   fi
 fi
