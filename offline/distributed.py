@@ -107,8 +107,16 @@ class Jobs:
         return len(self.client.scheduler_info(n_workers=-1)["workers"])
 
     def share(self, value: Any) -> Any:
-        """``value`` sent to the workers once (a future every job can take as argument)."""
-        return self.client.scatter(value, broadcast=False, hash=False)
+        """``value`` sent to the cluster once, as a future every job can take as argument.
+
+        Not ``scatter``: scattered data lives only on the workers that hold it and is lost
+        with them, failing every job that needs it. A task returning ``value`` is kept in
+        the scheduler's graph (one copy), so a lost result is recomputed elsewhere.
+        """
+        import dask
+
+        with dask.config.set({"distributed.admin.large-graph-warning-threshold": "16GB"}):
+            return self.client.submit(_identity, value, key=f"input-{uuid.uuid4().hex}", pure=False)
 
     def submit(self, fn: Callable[..., Any], *args: Any, key: str) -> Any:
         """Run ``fn(*args, topic)`` on a worker (the topic lets it ``report``)."""
@@ -164,6 +172,10 @@ class Jobs:
         tb: TracebackType | None,
     ) -> None:
         self.close()
+
+
+def _identity(value: Any) -> Any:
+    return value
 
 
 def report(topic: str | None, event: Sequence[Any]) -> None:

@@ -1,0 +1,187 @@
+"""Faults of ``nerfhub build`` (issue 8): kill -9 during training and during profiling, then
+rerun — it resumes, and the catalog equals an uninterrupted run's; a worker process lost
+mid-profiling costs only its job. Every build here is a real ``python -m nerfhub build``
+subprocess on the small built-in scene with the CI-sized settings of the offline tests.
+
+The reference build runs in-process (``--workers 1``); the faulty ones on the default
+LocalCluster of worker processes, so equality also shows that the distributed path builds
+what the sequential one builds. Catalogs are compared whole except the two wall-clock
+timings in their provenance (``training_seconds``, ``profile_seconds``); the catalog's own
+sha256 and generation differ only through those.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import psutil
+import pytest
+
+from nerfhub.cache.catalog import Catalogs, check_blobs_present
+from nerfhub.cache.store import BlobStore
+from nerfhub.offline.presets import preset
+from tests.offline.training_fixtures import small_config, small_scene
+
+pytestmark = pytest.mark.slow
+
+NAME = "small"
+PROFILE_ARGS = ["--views", "3", "--generations", "4", "--population", "20"]
+TIMEOUT_S = 300
+#: provenance fields that are wall-clock timings (they differ between any two runs)
+TIMINGS = ("training_seconds", "profile_seconds")
+
+
+def _overrides() -> list[str]:
+    """``--set`` arguments that turn the tiny preset into ``small_config()``."""
+    tiny, small = preset("tiny"), small_config()
+    out: list[str] = []
+    for section in ("field", "texels", "smf"):
+        a, b = getattr(tiny, section), getattr(small, section)
+        for f in dataclasses.fields(a):
+            if getattr(a, f.name) != getattr(b, f.name):
+                out += ["--set", f"{section}.{f.name}={getattr(b, f.name)}"]
+    return out
+
+
+@pytest.fixture(scope="module")
+def data(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return small_scene(tmp_path_factory.mktemp("data"))
+
+
+def _command(data: Path, store: Path, *extra: str) -> list[str]:
+    return [
+        sys.executable,
+        "-m",
+        "nerfhub",
+        "build",
+        str(data),
+        "--store",
+        str(store),
+        "--name",
+        NAME,
+        "--preset",
+        "tiny",
+        *_overrides(),
+        *PROFILE_ARGS,
+        *extra,
+    ]
+
+
+def _build(data: Path, store: Path, *extra: str) -> None:
+    log = store.parent / f"{store.name}.log"
+    with log.open("ab") as out:
+        rc = subprocess.run(
+            _command(data, store, *extra), stdout=out, stderr=subprocess.STDOUT, timeout=TIMEOUT_S
+        ).returncode
+    assert rc == 0, log.read_text()[-3000:]
+
+
+def _start(data: Path, store: Path) -> tuple[subprocess.Popen[bytes], Path]:
+    log = store.parent / f"{store.name}.log"
+    out = log.open("ab")
+    proc = subprocess.Popen(_command(data, store), stdout=out, stderr=subprocess.STDOUT)
+    out.close()
+    return proc, log
+
+
+def _wait_for(proc: subprocess.Popen[bytes], ready: Callable[[], bool], log: Path) -> None:
+    deadline = time.monotonic() + TIMEOUT_S
+    while not ready():
+        assert proc.poll() is None, f"the build ended before the stage: {log.read_text()[-2000:]}"
+        assert time.monotonic() < deadline, "the stage never started"
+        time.sleep(0.05)
+
+
+def _workers(proc: subprocess.Popen[bytes]) -> list[psutil.Process]:
+    """The build's Dask worker processes (children spawned by its LocalCluster)."""
+    return [
+        c
+        for c in psutil.Process(proc.pid).children(recursive=True)
+        if "spawn_main" in " ".join(c.cmdline())
+    ]
+
+
+def _kill_build(proc: subprocess.Popen[bytes]) -> None:
+    """kill -9 the build; its LocalCluster's workers must go too (they would hold the memo)."""
+    children = psutil.Process(proc.pid).children(recursive=True)
+    os.kill(proc.pid, signal.SIGKILL)
+    assert proc.wait(30) == -signal.SIGKILL
+    _, alive = psutil.wait_procs(children, timeout=30)
+    assert not alive, f"worker processes outlived the killed build: {alive}"
+
+
+def _catalog(store: Path) -> dict[str, Any]:
+    blobs = BlobStore(store)
+    doc = Catalogs(blobs).get(NAME).document
+    check_blobs_present(doc, blobs)
+    out: dict[str, Any] = copy.deepcopy(dict(doc))
+    for field in TIMINGS:
+        assert field in out["provenance"]
+        del out["provenance"][field]
+    return out
+
+
+def _trained_copy(reference: Path, store: Path) -> None:
+    """A store whose scene is trained (the reference's training) but not yet profiled."""
+    shutil.copytree(reference / "work" / NAME / "train", store / "work" / NAME / "train")
+
+
+@pytest.fixture(scope="module")
+def reference(data: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    store = tmp_path_factory.mktemp("reference") / "store"
+    _build(data, store, "--workers", "1")
+    return store
+
+
+def test_killed_during_training_resumes_to_the_uninterrupted_catalog(
+    data: Path, reference: Path, tmp_path: Path
+) -> None:
+    store = tmp_path / "store"
+    ckpt = store / "work" / NAME / "train" / "work" / "field.ckpt.npz"
+    proc, log = _start(data, store)
+    _wait_for(proc, ckpt.exists, log)
+    _kill_build(proc)
+    assert not (store / "work" / NAME / "train" / "model").exists()
+    _build(data, store)
+    assert _catalog(store) == _catalog(reference)
+
+
+def test_killed_during_profiling_resumes_to_the_uninterrupted_catalog(
+    data: Path, reference: Path, tmp_path: Path
+) -> None:
+    store = tmp_path / "store"
+    _trained_copy(reference, store)
+    proc, log = _start(data, store)
+    _wait_for(proc, lambda: "\nbaseline:" in log.read_text(), log)  # the searches are running
+    time.sleep(1.0)
+    _kill_build(proc)
+    assert list((store / "work" / NAME / "profile").glob("memo-*"))
+    assert Catalogs(BlobStore(store)).names() == []
+    _build(data, store)
+    assert _catalog(store) == _catalog(reference)
+
+
+def test_a_worker_lost_mid_profiling_costs_only_its_job(
+    data: Path, reference: Path, tmp_path: Path
+) -> None:
+    store = tmp_path / "store"
+    _trained_copy(reference, store)
+    proc, log = _start(data, store)
+    _wait_for(proc, lambda: "\nbaseline:" in log.read_text(), log)
+    time.sleep(1.0)
+    workers = _workers(proc)
+    assert len(workers) >= 2
+    workers[0].kill()
+    assert proc.wait(TIMEOUT_S) == 0, log.read_text()[-3000:]
+    assert not workers[0].is_running()
+    assert _catalog(store) == _catalog(reference)
