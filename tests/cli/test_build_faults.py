@@ -17,6 +17,7 @@ import dataclasses
 import os
 import shutil
 import signal
+import socket
 import subprocess
 import sys
 import time
@@ -185,3 +186,50 @@ def test_a_worker_lost_mid_profiling_costs_only_its_job(
     assert proc.wait(TIMEOUT_S) == 0, log.read_text()[-3000:]
     assert not workers[0].is_running()
     assert _catalog(store) == _catalog(reference)
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def test_build_on_a_dask_scheduler_and_its_workers_gives_the_same_catalog(
+    data: Path, reference: Path, tmp_path: Path
+) -> None:
+    """``dask scheduler`` + ``dask worker ADDR`` as docs/deploy-dask.md runs them, then
+    ``nerfhub build … --scheduler tcp://…`` (the trained scene: the profiling jobs run there)."""
+    dask = str(Path(sys.executable).with_name("dask"))
+    addr = f"tcp://127.0.0.1:{_free_port()}"
+    sched_log, work_log = (
+        (tmp_path / "scheduler.log").open("wb"),
+        (tmp_path / "worker.log").open("wb"),
+    )
+    port = addr.rsplit(":", 1)[1]
+    cluster = [
+        subprocess.Popen(
+            [dask, "scheduler", "--host", "127.0.0.1", "--port", port, "--no-dashboard"],
+            stdout=sched_log,
+            stderr=subprocess.STDOUT,
+        )
+    ]
+    try:
+        cluster.append(
+            subprocess.Popen(
+                [dask, "worker", addr, "--nworkers", "2", "--nthreads", "1", "--no-dashboard"],
+                stdout=work_log,
+                stderr=subprocess.STDOUT,
+            )
+        )
+        store = tmp_path / "store"
+        _trained_copy(reference, store)
+        _build(data, store, "--scheduler", addr)
+        assert _catalog(store) == _catalog(reference)
+        text = (tmp_path / "worker.log").read_text()
+        assert "Registered to" in text, text[-2000:]
+    finally:
+        for p in reversed(cluster):
+            p.terminate()
+            p.wait(30)
+        sched_log.close()
+        work_log.close()
