@@ -12,12 +12,13 @@ from __future__ import annotations
 import hashlib
 import json
 import random
+import subprocess
 from typing import Any
 from urllib.parse import urlencode
 
 import pytest
 
-from tests.deploy.topology import Response, Topology, request
+from tests.deploy.topology import VARNISHD, VCL_DIR, Response, Topology, request
 from tests.server.test_app import SERVED, _parse_multipart
 from tests.server.test_conditional import SHA, Case
 
@@ -43,11 +44,36 @@ def edge_counts(t: Topology) -> dict[str, int]:
     return total
 
 
+def test_the_committed_vcl_compiles_with_the_sample_backends(tmp_path: Any) -> None:
+    """deploy/varnish as shipped (the tests run it with generated backends)."""
+    if VARNISHD is None:
+        pytest.skip("varnishd is not installed (scripts/setup.sh --browser installs it)")
+    res = subprocess.run(
+        [
+            VARNISHD,
+            "-C",
+            "-n",
+            str(tmp_path / "n"),
+            "-p",
+            f"vcl_path={VCL_DIR}",
+            "-f",
+            str(VCL_DIR / "nerfhub.vcl"),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert res.returncode == 0, res.stderr[-2000:]
+
+
 # -- blobs --------------------------------------------------------------------------------
 def test_a_blob_is_fetched_once_and_then_served_by_the_front_cache(
     front: Topology, deploy_store: Any
 ) -> None:
     sha = deploy_store[1]["big_sha"]
+    for edge in front.edges:  # cold everywhere, whatever ran before
+        assert front.admin(edge, "/admin/cache/purge", {"blob": sha}).status == 200
+    assert purge(front, f"/assets/{sha}").status == 200
     before = edge_counts(front)
     first = front_get(front, f"/assets/{sha}")
     second = front_get(front, f"/assets/{sha}")
