@@ -283,7 +283,8 @@ def build_parser() -> argparse.ArgumentParser:
             default=0,
             metavar="N",
             help="local worker processes for the independent jobs (a Dask LocalCluster; "
-            "default: one per CPU, at most 16; 1 = everything in this process)",
+            "default: one per CPU, at most 16, and this process alone on 1-2 CPUs, where "
+            "the cluster measured slower; 1 = everything in this process)",
         )
         p.add_argument(
             "--scheduler",

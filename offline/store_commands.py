@@ -28,6 +28,10 @@ def _profile_config(args: argparse.Namespace, seed: int) -> ProfileConfig:
 
 #: the default LocalCluster's size cap (the build has at most widths x bits + 1 jobs at once)
 MAX_LOCAL_WORKERS = 16
+#: at most this many CPUs, the default is this process: on 2 cores a 2-worker LocalCluster
+#: built the test scene in 52.0 s / 63.3 s against 43.0 s / 50.1 s in-process (each worker
+#: imports JAX and compiles its own steps; docs/deploy-dask.md)
+IN_PROCESS_UP_TO_CPUS = 2
 
 
 def _jobs(args: argparse.Namespace) -> Jobs | None:
@@ -37,9 +41,10 @@ def _jobs(args: argparse.Namespace) -> Jobs | None:
     if args.scheduler is not None:
         check_address(args.scheduler)
         return Jobs.open(args.scheduler)
-    if args.workers == 1:
+    cpus = multiprocessing.cpu_count()
+    if args.workers == 1 or (args.workers == 0 and cpus <= IN_PROCESS_UP_TO_CPUS):
         return None
-    return Jobs.open(None, args.workers or min(multiprocessing.cpu_count(), MAX_LOCAL_WORKERS))
+    return Jobs.open(None, args.workers or min(cpus, MAX_LOCAL_WORKERS))
 
 
 def _bars() -> Any:

@@ -3,11 +3,11 @@ rerun — it resumes, and the catalog equals an uninterrupted run's; a worker pr
 mid-profiling costs only its job. Every build here is a real ``python -m nerfhub build``
 subprocess on the small built-in scene with the CI-sized settings of the offline tests.
 
-The reference build runs in-process (``--workers 1``); the faulty ones on the default
-LocalCluster of worker processes, so equality also shows that the distributed path builds
-what the sequential one builds. Catalogs are compared whole except the two wall-clock
-timings in their provenance (``training_seconds``, ``profile_seconds``); the catalog's own
-sha256 and generation differ only through those.
+The reference build runs in-process (``--workers 1``); the faulty ones on a LocalCluster of
+two worker processes (``--workers 2``; the default on more than 2 CPUs), so equality also
+shows that the distributed path builds what the sequential one builds. Catalogs are
+compared whole except the two wall-clock timings in their provenance (``training_seconds``,
+``profile_seconds``); the catalog's own sha256 and generation differ only through those.
 """
 
 from __future__ import annotations
@@ -78,6 +78,9 @@ def _command(data: Path, store: Path, *extra: str) -> list[str]:
     ]
 
 
+LOCAL_CLUSTER = ("--workers", "2")
+
+
 def _build(data: Path, store: Path, *extra: str) -> None:
     log = store.parent / f"{store.name}.log"
     with log.open("ab") as out:
@@ -90,7 +93,10 @@ def _build(data: Path, store: Path, *extra: str) -> None:
 def _start(data: Path, store: Path) -> tuple[subprocess.Popen[bytes], Path]:
     log = store.parent / f"{store.name}.log"
     out = log.open("ab")
-    proc = subprocess.Popen(_command(data, store), stdout=out, stderr=subprocess.STDOUT)
+    # a LocalCluster of 2 worker processes (the default on more than 2 CPUs)
+    proc = subprocess.Popen(
+        _command(data, store, *LOCAL_CLUSTER), stdout=out, stderr=subprocess.STDOUT
+    )
     out.close()
     return proc, log
 
@@ -153,7 +159,7 @@ def test_killed_during_training_resumes_to_the_uninterrupted_catalog(
     _wait_for(proc, ckpt.exists, log)
     _kill_build(proc)
     assert not (store / "work" / NAME / "train" / "model").exists()
-    _build(data, store)
+    _build(data, store, *LOCAL_CLUSTER)
     assert _catalog(store) == _catalog(reference)
 
 
@@ -168,7 +174,7 @@ def test_killed_during_profiling_resumes_to_the_uninterrupted_catalog(
     _kill_build(proc)
     assert list((store / "work" / NAME / "profile").glob("memo-*"))
     assert Catalogs(BlobStore(store)).names() == []
-    _build(data, store)
+    _build(data, store, *LOCAL_CLUSTER)
     assert _catalog(store) == _catalog(reference)
 
 
