@@ -29,6 +29,7 @@ from nerfhub.errors import InputError
 __all__ = [
     "BLOB_ROLES",
     "CATALOG_SCHEMA",
+    "KNOB_EXTRA",
     "KNOB_RANGES",
     "PSNR_CEILING_DB",
     "SCENE_NAME_RULE",
@@ -65,6 +66,9 @@ KNOB_RANGES: Mapping[str, tuple[int, int]] = {
     "qt": (10, 14),
     "draco_cl": (0, 6),
 }
+#: Values beyond Table 1: ``qt`` 0 is implicit texel addressing (no texture coordinates in
+#: the geometry; the decoder's triangle k samples texel k; docs/formats.md).
+KNOB_EXTRA: Mapping[str, tuple[int, ...]] = {"qt": (0,)}
 #: PSNR of identical images (docs/formats.md § Metrics: MSE floored at 1e-10).
 PSNR_CEILING_DB = 100.0
 SCENE_NAME_RULE = "1-64 characters from a-z 0-9 . _ -, starting with a letter or digit"
@@ -360,7 +364,12 @@ def _variant(value: object, path: str, ctx: _Context, *, under: int | None) -> V
 
 def _knobs(value: object, path: str) -> Knobs:
     obj = _object(value, path, required=tuple(KNOB_RANGES))
-    out = {k: _int(obj[k], _key(path, k), lo=lo, hi=hi) for k, (lo, hi) in KNOB_RANGES.items()}
+    out = {}
+    for k, (lo, hi) in KNOB_RANGES.items():
+        if obj[k] in KNOB_EXTRA.get(k, ()) and not isinstance(obj[k], bool):
+            out[k] = obj[k]
+            continue
+        out[k] = _int(obj[k], _key(path, k), lo=lo, hi=hi)
     return cast(Knobs, out)
 
 

@@ -10,7 +10,11 @@ A variant is one representation encoded with the knob tuple ``Knobs``:
 - ``cs`` (0-4): zlib strategy (default, filtered, huffman-only, RLE, fixed).
 - ``png_cl`` (0-9): zlib compression level.
 - ``qp`` (6-14), ``qt`` (10-14): Draco quantization bits of positions and of texture
-  coordinates: ``2^q − 1`` steps across the largest extent of the attribute.
+  coordinates: ``2^q − 1`` steps across the largest extent of the attribute. Beyond the
+  paper, ``qt = 0``: no texture coordinates at all, the decoder's k-th triangle samples
+  texel k and the atlas is written in that order (``offline/layout.py``, docs/formats.md
+  "Implicit texel addressing"); the textures then depend on Draco's coder too
+  (``Knobs.texture_key``).
 - ``draco_cl`` (0-6): Draco compression level (speed = 10 − level).
 
 What a client decodes depends only on ``(width, bd, qp, qt)`` (``Knobs.quality_key``): PNG
@@ -40,8 +44,19 @@ import numpy as np
 from numpy.typing import NDArray
 from PIL import Image, UnidentifiedImageError
 
+from nerfhub.cache.schema import KNOB_EXTRA
 from nerfhub.errors import InputError
 from nerfhub.offline.atlas import FeatureAtlas, truncate_bits
+from nerfhub.offline.layout import (
+    IMPLICIT_QT,
+    coder,
+    decode_positions,
+    draco_order,
+    encode_positions,
+    implicit_atlas,
+    implicit_mesh,
+    quantized_original,
+)
 from nerfhub.offline.mesh import Mesh
 from nerfhub.offline.mlp import MLPWeights
 from nerfhub.offline.representation import Representation
@@ -62,6 +77,14 @@ KNOB_RANGES: Mapping[str, tuple[int, int]] = MappingProxyType(
 )
 N_CONFIGS = math.prod(hi - lo + 1 for lo, hi in KNOB_RANGES.values())
 assert N_CONFIGS == 1_386_000, N_CONFIGS  # paper §3.2.2: "1.386e6 possible configurations"
+assert KNOB_EXTRA == {"qt": (IMPLICIT_QT,)}  # the catalog schema's values beyond Table 1
+
+
+def knob_values(name: str) -> tuple[int, ...]:
+    """Every value of a knob: its Table 1 range and ``KNOB_EXTRA``'s, ascending."""
+    lo, hi = KNOB_RANGES[name]
+    return tuple(sorted({*range(lo, hi + 1), *KNOB_EXTRA.get(name, ())}))
+
 
 #: The MobileNeRF baseline's encoding: 8 bits, libpng defaults at zlib level 9 (all filters,
 #: default strategy), Draco at the top of Table 1's ranges.
@@ -105,8 +128,11 @@ def _int_knob(name: str, value: Any) -> int:
             raise InputError(f"knob width must be a positive MLP width, got {value}")
         return value
     lo, hi = KNOB_RANGES[name]
-    if not lo <= value <= hi:
-        raise InputError(f"knob {name}={value} is outside its range {lo}..{hi} (paper Table 1)")
+    if not lo <= value <= hi and value not in KNOB_EXTRA.get(name, ()):
+        extra = "".join(f" or {v}" for v in KNOB_EXTRA.get(name, ()))
+        raise InputError(
+            f"knob {name}={value} is outside its range {lo}..{hi} (paper Table 1){extra}"
+        )
     return value
 
 
@@ -120,7 +146,7 @@ class Knobs:
     cs: int  #: zlib strategy, 0-4 (``ZLIB_STRATEGIES``)
     png_cl: int  #: zlib level, 0-9
     qp: int  #: Draco position quantization bits, 6-14
-    qt: int  #: Draco texture-coordinate quantization bits, 10-14
+    qt: int  #: Draco texture-coordinate quantization bits, 10-14; 0: none (implicit texels)
     draco_cl: int  #: Draco compression level, 0-6
 
     def __post_init__(self) -> None:
@@ -140,9 +166,19 @@ class Knobs:
         return cls(**{k: int(v) for k, v in m.groupdict().items()})
 
     @property
-    def texture_key(self) -> tuple[int, int, int, int]:
-        """What determines the feat0/feat1 blobs: (bd, cf, cs, png_cl)."""
-        return (self.bd, self.cf, self.cs, self.png_cl)
+    def implicit(self) -> bool:
+        """No texture coordinates: the decoder's triangle k samples texel k."""
+        return self.qt == IMPLICIT_QT
+
+    @property
+    def layout(self) -> int:
+        """The atlas order: -1 the trained one (explicit UVs), else Draco's coder's."""
+        return coder(self.draco_cl) if self.implicit else -1
+
+    @property
+    def texture_key(self) -> tuple[int, int, int, int, int]:
+        """What determines the feat0/feat1 blobs: (bd, cf, cs, png_cl, layout)."""
+        return (self.bd, self.cf, self.cs, self.png_cl, self.layout)
 
     @property
     def geometry_key(self) -> tuple[int, int, int]:
@@ -262,14 +298,25 @@ def encode_textures(
     return encode_png(a.feat0, cf, cs, level), encode_png(a.feat1, cf, cs, level)
 
 
+def layout_atlas(rep: Representation, layout: int, geometry: bytes | None = None) -> FeatureAtlas:
+    """The atlas in the order the variant's decoder samples it: the trained one for
+    ``layout`` -1 (explicit UVs), else Draco's order for that coder (``geometry``: the
+    published bytes, whose order is checked)."""
+    if layout < 0:
+        return rep.atlas
+    return implicit_atlas(rep.atlas, rep.mesh, draco_order(rep.mesh, layout, geometry))
+
+
 # -- geometry: Draco --------------------------------------------------------------------
 def encode_geometry(mesh: Mesh, qp: int, qt: int, level: int) -> bytes:
-    """Draco bytes of positions (``qp`` bits) and texture coordinates (``qt`` bits), no
-    normals. Draco may merge identical (position, uv) vertices and reorder vertices and
-    triangles; the set of oriented triangles is what it keeps."""
+    """Draco bytes of positions (``qp`` bits) and texture coordinates (``qt`` bits; none
+    for ``qt`` 0), no normals. Draco may merge identical (position, uv) vertices and
+    reorder vertices and triangles; the set of oriented triangles is what it keeps."""
     qp, qt, level = _int_knob("qp", qp), _int_knob("qt", qt), _int_knob("draco_cl", level)
     if mesh.n_faces == 0:
         raise InputError("cannot Draco-encode a mesh without triangles")
+    if qt == IMPLICIT_QT:
+        return encode_positions(mesh, qp, level)
     try:
         return bytes(
             DracoPy.encode(
@@ -286,8 +333,10 @@ def encode_geometry(mesh: Mesh, qp: int, qt: int, level: int) -> bytes:
         raise InputError(f"Draco could not encode the mesh: {exc}") from exc
 
 
-def decode_geometry(data: bytes) -> Mesh:
-    """The mesh a Draco decoder (three's DRACOLoader) sees: positions, uvs, triangles."""
+def decode_geometry(data: bytes, atlas_size: tuple[int, int] | None = None) -> Mesh:
+    """The mesh a Draco decoder (three's DRACOLoader) sees: positions, uvs, triangles. A
+    geometry without texture coordinates (``qt`` 0) needs the atlas' ``(width, height)``:
+    its triangle k samples texel k."""
     try:
         decoded = DracoPy.decode(bytes(data))
     except (DracoPy.FileTypeException, ValueError, RuntimeError, TypeError) as exc:
@@ -295,9 +344,13 @@ def decode_geometry(data: bytes) -> Mesh:
     if not isinstance(decoded, DracoPy.DracoMesh) or decoded.faces is None:
         raise InputError("Draco geometry holds a point cloud, not a triangle mesh")
     if decoded.tex_coord is None:
-        raise InputError(
-            "Draco geometry has no texture coordinates; encode it with encode_geometry"
-        )
+        if atlas_size is None:
+            raise InputError(
+                "Draco geometry has no texture coordinates (implicit texel addressing): "
+                "decode it with the atlas size"
+            )
+        points, faces = decode_positions(data)
+        return implicit_mesh(points, faces, int(atlas_size[0]), int(atlas_size[1]))
     try:
         return Mesh(
             vertices=np.asarray(decoded.points, dtype=np.float32),
@@ -309,7 +362,11 @@ def decode_geometry(data: bytes) -> Mesh:
 
 
 def quantized_mesh(mesh: Mesh, qp: int, qt: int) -> Mesh:
-    """The mesh a client decodes from any level at (qp, qt); level 0 is the fastest."""
+    """The mesh a client decodes from any level at (qp, qt); level 0 is the fastest. For
+    ``qt`` 0: the decoded positions in the original triangle order with the original UVs,
+    which renders as the decoder's mesh on its atlas (``layout.quantized_original``)."""
+    if _int_knob("qt", qt) == IMPLICIT_QT:
+        return quantized_original(mesh, _int_knob("qp", qp))
     return decode_geometry(encode_geometry(mesh, qp, qt, 0))
 
 
@@ -368,10 +425,12 @@ def variant_mlp(rep: Representation, width: int, bits: int) -> tuple[MLPWeights,
 def encode_variant(rep: Representation, knobs: Knobs) -> dict[str, bytes]:
     """All four blobs of a variant by role (``MEDIA_TYPES``' keys)."""
     check_width(knobs, rep.widths)
-    feat0, feat1 = encode_textures(rep.atlas, knobs.bd, knobs.cf, knobs.cs, knobs.png_cl)
+    geometry = encode_geometry(rep.mesh, knobs.qp, knobs.qt, knobs.draco_cl)
+    atlas = layout_atlas(rep, knobs.layout, geometry)
+    feat0, feat1 = encode_textures(atlas, knobs.bd, knobs.cf, knobs.cs, knobs.png_cl)
     weights, finetuned = variant_mlp(rep, knobs.width, knobs.bd)
     return {
-        "geometry": encode_geometry(rep.mesh, knobs.qp, knobs.qt, knobs.draco_cl),
+        "geometry": geometry,
         "feat0": feat0,
         "feat1": feat1,
         "mlp": encode_mlp(weights, width=knobs.width, bits=knobs.bd, finetuned=finetuned),

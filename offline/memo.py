@@ -20,20 +20,23 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any, TypeVar
 
+from nerfhub.errors import InputError
 from nerfhub.offline.encode import (
     Knobs,
     encode_geometry,
     encode_mlp,
     encode_textures,
+    layout_atlas,
     variant_mlp,
 )
+from nerfhub.offline.layout import face_texels
 from nerfhub.offline.quality import QualityEvaluator, QualityScore
 from nerfhub.offline.representation import Representation
 
 T = TypeVar("T")
 
 #: bump when what a memo entry means changes (encoder settings, quality definition)
-MEMO_VERSION = 1
+MEMO_VERSION = 2  # 2: texture sizes per atlas layout (qt 0, offline/layout.py)
 
 
 def representation_fingerprint(folder: Path | str) -> str:
@@ -94,13 +97,28 @@ class VariantCosts:
         self.prefix = f"v{MEMO_VERSION}/{prefix}"
         self._mlp: dict[tuple[int, int], int] = {}
         self.quality_computed = 0
+        self._implicit: bool | None = None
 
-    def texture_bytes(self, bd: int, cf: int, cs: int, level: int) -> int:
+    @property
+    def implicit_supported(self) -> bool:
+        """Whether the atlas has one texel per triangle, as ``qt`` 0 needs."""
+        if self._implicit is None:
+            try:
+                face_texels(self.rep.mesh, self.rep.atlas.width, self.rep.atlas.height)
+                self._implicit = True
+            except InputError:
+                self._implicit = False
+        return self._implicit
+
+    def texture_bytes(self, bd: int, cf: int, cs: int, level: int, layout: int = -1) -> int:
+        """feat0 + feat1 bytes; ``layout`` -1: the trained atlas order, 0/1: Draco's
+        sequential / edgebreaker order (implicit texel addressing, ``Knobs.layout``)."""
+
         def compute() -> int:
-            f0, f1 = encode_textures(self.rep.atlas, bd, cf, cs, level)
+            f0, f1 = encode_textures(layout_atlas(self.rep, layout), bd, cf, cs, level)
             return len(f0) + len(f1)
 
-        return self.memo.get_or(f"{self.prefix}/tex/{bd}/{cf}/{cs}/{level}", compute)
+        return self.memo.get_or(f"{self.prefix}/tex/{bd}/{cf}/{cs}/{level}/{layout}", compute)
 
     def geometry_bytes(self, qp: int, qt: int, level: int) -> int:
         return self.memo.get_or(
@@ -118,7 +136,7 @@ class VariantCosts:
     def size(self, k: Knobs) -> int:
         """Total bytes a client downloads for the variant (texture + geometry + MLP)."""
         return (
-            self.texture_bytes(k.bd, k.cf, k.cs, k.png_cl)
+            self.texture_bytes(k.bd, k.cf, k.cs, k.png_cl, k.layout)
             + self.geometry_bytes(k.qp, k.qt, k.draco_cl)
             + self.mlp_bytes(k.width, k.bd)
         )

@@ -24,6 +24,7 @@ from nerfhub.offline.encode import (
     encode_geometry,
     encode_mlp,
     encode_textures,
+    layout_atlas,
     variant_mlp,
 )
 from nerfhub.offline.profile import Point, SceneProfile
@@ -37,6 +38,7 @@ class _PartWriter:
     def __init__(self, rep: Representation, store: BlobStore) -> None:
         self.rep, self.store = rep, store
         self._parts: dict[tuple[Any, ...], dict[str, dict[str, Any]]] = {}
+        self._geometry: dict[tuple[int, int, int], bytes] = {}
 
     def _blob(self, role: str, data: bytes) -> dict[str, Any]:
         return {"sha256": self.store.put(data), "size": len(data), "media_type": MEDIA_TYPES[role]}
@@ -47,26 +49,27 @@ class _PartWriter:
         return self._parts[key]
 
     def blobs(self, k: Knobs) -> dict[str, dict[str, Any]]:
+        gkey = (k.qp, k.qt, k.draco_cl)
+        if gkey not in self._geometry:
+            self._geometry[gkey] = encode_geometry(self.rep.mesh, *gkey)
+        data = self._geometry[gkey]
+        geo = self._get(("geo", *gkey), lambda: {"geometry": self._blob("geometry", data)})
+        # implicit texel addressing: the atlas in the order of these very geometry bytes
+        tkey = ("tex", *k.texture_key, *((k.qp,) if k.implicit else ()))
         tex = self._get(
-            ("tex", k.bd, k.cf, k.cs, k.png_cl),
+            tkey,
             lambda: dict(
                 zip(
                     ("feat0", "feat1"),
                     (
                         self._blob("feat0", d)
-                        for d in encode_textures(self.rep.atlas, k.bd, k.cf, k.cs, k.png_cl)
+                        for d in encode_textures(
+                            layout_atlas(self.rep, k.layout, data), k.bd, k.cf, k.cs, k.png_cl
+                        )
                     ),
                     strict=True,
                 )
             ),
-        )
-        geo = self._get(
-            ("geo", k.qp, k.qt, k.draco_cl),
-            lambda: {
-                "geometry": self._blob(
-                    "geometry", encode_geometry(self.rep.mesh, k.qp, k.qt, k.draco_cl)
-                )
-            },
         )
 
         def mlp() -> dict[str, dict[str, Any]]:

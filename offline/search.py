@@ -8,10 +8,12 @@ Kept apart as pymoo does: the problem (objectives only, ``KnobProblem``), the al
 The exact front (``exact_front``) needs no search: size is a sum of parts that each depend
 on their own knobs, and quality only on ``(width, BD, QP, QT)``. For fixed ``(BD, QP, QT)``
 every configuration has the same quality, so only the smallest one can be Pareto-optimal:
-the smallest texture over ``(CF, CS, PNG-CL)`` plus the smallest geometry over Draco-CL.
-The front over all 1.386 million configurations of a width is therefore the front of
-8 × 9 × 5 = 360 candidates, built from 4,400 texture and 315 geometry encodes shared by
-every width.
+the smallest texture over ``(CF, CS, PNG-CL)`` plus the smallest geometry over Draco-CL
+(with QT 0, implicit texel addressing, the texture's order follows Draco's coder, so the
+level is chosen with the texture). The front over all 1.386 million Table 1
+configurations of a width (1.66 million with QT 0) is therefore the front of
+8 × 9 × 6 = 432 candidates, built from 3 × 4,400 texture and 378 geometry encodes shared
+by every width.
 """
 
 from __future__ import annotations
@@ -26,13 +28,26 @@ import numpy as np
 from numpy.typing import NDArray
 
 from nerfhub.errors import InputError
-from nerfhub.offline.encode import KNOB_RANGES, Knobs
+from nerfhub.offline.encode import KNOB_RANGES, Knobs, knob_values
+from nerfhub.offline.layout import IMPLICIT_QT
 from nerfhub.offline.memo import VariantCosts
 from nerfhub.offline.pareto import Indicators, as_points, front_indices, hypervolume, indicators
 from nerfhub.offline.quality import QualityScore
 
 #: the order of the decision variables (Table 1 without the width, which is fixed per run)
 KNOB_ORDER = ("bd", "cf", "cs", "png_cl", "qp", "qt", "draco_cl")
+#: each decision variable is an index into its knob's values (Table 1's range, and for
+#: ``qt`` the implicit texel addressing 0 before it: ``knob_values``)
+KNOB_VALUES = {k: knob_values(k) for k in KNOB_ORDER}
+
+
+#: the objectives of a configuration the representation cannot take (dominated by all)
+UNAVAILABLE = (1e15, 1e6)
+
+
+def row_knobs(width: int, row: NDArray[np.int64]) -> Knobs:
+    """The knobs of one decision vector (indices into ``KNOB_VALUES``)."""
+    return Knobs(width, *(KNOB_VALUES[k][int(i)] for k, i in zip(KNOB_ORDER, row, strict=True)))
 
 
 @dataclass(frozen=True)
@@ -85,7 +100,10 @@ def evaluate_batch(
     out = np.zeros((len(rows), 2))
     qi, ti = KNOB_ORDER.index("qp"), KNOB_ORDER.index("qt")
     for i in np.lexsort((rows[:, ti], rows[:, qi])):
-        k = Knobs(width, *(int(v) for v in rows[i]))
+        k = row_knobs(width, rows[i])
+        if k.implicit and not costs.implicit_supported:
+            out[i] = UNAVAILABLE  # qt 0 needs one texel per triangle: never chosen
+            continue
         size = costs.size(k)
         score = costs.quality(width, k.bd, k.qp, k.qt)
         seen.add(k, size, score)
@@ -100,8 +118,8 @@ def _problem_class() -> type:
         """Seven integer knobs of one width → (size in bytes, −PSNR in dB)."""
 
         def __init__(self, width: int, costs: VariantCosts, seen: Evaluated) -> None:
-            lo = [KNOB_RANGES[k][0] for k in KNOB_ORDER]
-            hi = [KNOB_RANGES[k][1] for k in KNOB_ORDER]
+            lo = [0] * len(KNOB_ORDER)
+            hi = [len(KNOB_VALUES[k]) - 1 for k in KNOB_ORDER]
             super().__init__(n_var=len(KNOB_ORDER), n_obj=2, xl=lo, xu=hi, vtype=int)
             self.width, self.costs, self.seen = width, costs, seen
 
@@ -227,14 +245,8 @@ def texture_grid() -> list[tuple[int, int, int, int]]:
 
 
 def geometry_grid() -> list[tuple[int, int, int]]:
-    """Every (QP, QT, Draco-CL): 9 · 5 · 7 = 315 geometry encodings."""
-    r = KNOB_RANGES
-    return [
-        (qp, qt, cl)
-        for qp, qt, cl in itertools.product(
-            *(range(r[k][0], r[k][1] + 1) for k in ("qp", "qt", "draco_cl"))
-        )
-    ]
+    """Every (QP, QT, Draco-CL): 9 · 6 · 7 = 378 geometry encodings (QT 0 included)."""
+    return list(itertools.product(*(knob_values(k) for k in ("qp", "qt", "draco_cl"))))
 
 
 @dataclass
@@ -254,19 +266,29 @@ class ExactFront:
 def exact_front(width: int, costs: VariantCosts) -> ExactFront:
     """The exhaustive front of one width through separability (module docstring)."""
     t0 = time.perf_counter()
-    best_tex: dict[int, tuple[int, tuple[int, int, int, int]]] = {}
-    for tkey in texture_grid():
-        size = costs.texture_bytes(*tkey)
-        if tkey[0] not in best_tex or size < best_tex[tkey[0]][0]:
-            best_tex[tkey[0]] = (size, tkey)
-    best_geo: dict[tuple[int, int], tuple[int, tuple[int, int, int]]] = {}
-    for gkey in geometry_grid():
-        size = costs.geometry_bytes(*gkey)
-        if gkey[:2] not in best_geo or size < best_geo[gkey[:2]][0]:
-            best_geo[gkey[:2]] = (size, gkey)
+    # the smallest texture per (BD, atlas layout): -1 trained order (explicit UVs), 0/1 the
+    # order of Draco's sequential / edgebreaker coder (QT 0: texel k = decoded triangle k)
+    best_tex: dict[tuple[int, int], tuple[int, tuple[int, int, int, int]]] = {}
+    for layout in (-1, 0, 1) if costs.implicit_supported else (-1,):
+        for tkey in texture_grid():
+            size = costs.texture_bytes(*tkey, layout)
+            key = (tkey[0], layout)
+            if key not in best_tex or size < best_tex[key][0]:
+                best_tex[key] = (size, tkey)
+    # the smallest geometry + texture per (QP, QT, BD): with QT 0 the texture depends on
+    # the Draco level's coder, so the level is chosen with it
     cands = Evaluated()
-    for (qp, qt), (_, geo) in sorted(best_geo.items()):
-        for bd, (_, tex) in sorted(best_tex.items()):
-            k = Knobs(width, bd, tex[1], tex[2], tex[3], qp, qt, geo[2])
-            cands.add(k, costs.size(k), costs.quality(width, bd, qp, qt))
+    qts = [q for q in knob_values("qt") if costs.implicit_supported or q != IMPLICIT_QT]
+    for qp, qt in itertools.product(knob_values("qp"), qts):
+        for bd in knob_values("bd"):
+            best: tuple[int, Knobs] | None = None
+            for cl in knob_values("draco_cl"):
+                k0 = Knobs(width, bd, 0, 0, 0, qp, qt, cl)
+                _, tex = best_tex[(bd, k0.layout)]
+                k = Knobs(width, bd, tex[1], tex[2], tex[3], qp, qt, cl)
+                size = costs.size(k)
+                if best is None or size < best[0]:
+                    best = (size, k)
+            assert best is not None
+            cands.add(best[1], best[0], costs.quality(width, bd, qp, qt))
     return ExactFront(width, cands, time.perf_counter() - t0)

@@ -72,10 +72,12 @@ def load_variant(store: Path | str, name: str, which: str) -> tuple[Representati
         return blobs.read(v["blobs"][role]["sha256"], verify=True)
 
     mlp = decode_mlp(blob("mlp"))
+    atlas = FeatureAtlas(feat0=decode_png(blob("feat0")), feat1=decode_png(blob("feat1")))
     rep = Representation(
         scene_type=doc["scene"]["type"],
-        mesh=decode_geometry(blob("geometry")),
-        atlas=FeatureAtlas(feat0=decode_png(blob("feat0")), feat1=decode_png(blob("feat1"))),
+        # qt 0 (no texture coordinates): triangle k samples texel k of this atlas
+        mesh=decode_geometry(blob("geometry"), (atlas.width, atlas.height)),
+        atlas=atlas,
         mlp=SlimmableMLP(master=mlp, widths=(mlp.width,)),
         frames=frames_of(doc),
         metadata={"scene": name, "variant": v["id"], "knobs": v["knobs"]},

@@ -1,5 +1,6 @@
 // Talking to the nerfhub server: the negotiated manifest, the cameras, the immutable blobs
 // (streamed with progress, sha256-verified with Web Crypto) and their decoding.
+import { BufferAttribute } from 'three';
 import { DRACOLoader } from 'three/addons/loaders/DRACOLoader.js';
 
 export const DRACO_PATH = '/client/node_modules/three/examples/jsm/libs/draco/';
@@ -148,14 +149,15 @@ export function decodeBlob(role, buffer) {
   return decodePNG(buffer, role);
 }
 
-/** Draco bytes -> BufferGeometry with position and uv. */
+/** Draco bytes -> BufferGeometry with position and uv (uv is absent for qt 0 geometry,
+ * whose triangles address the atlas implicitly: see implicitTexels). */
 export function decodeGeometry(buffer) {
   return new Promise((resolve, reject) => {
     const fail = (e) => reject(new Error(`Could not decode the geometry (Draco): ${e && e.message ? e.message : e}`));
     try {
       dracoLoader().parse(buffer, (geometry) => {
-        if (!geometry.getAttribute('position') || !geometry.getAttribute('uv')) {
-          fail(new Error('the mesh lacks positions or texture coordinates'));
+        if (!geometry.getAttribute('position')) {
+          fail(new Error('the mesh lacks positions'));
           return;
         }
         resolve(geometry);
@@ -164,6 +166,29 @@ export function decodeGeometry(buffer) {
       fail(e);
     }
   });
+}
+
+/**
+ * Implicit texel addressing (docs/formats.md; geometry without texture coordinates, qt 0):
+ * the decoded mesh's triangle k samples texel k of the width x height atlas, row
+ * floor(k / width) from the top, column k % width. Returns the geometry unshared (three
+ * vertices per triangle, in the decoder's triangle order) with those UVs.
+ */
+export function implicitTexels(geometry, width, height) {
+  const g = geometry.index ? geometry.toNonIndexed() : geometry;
+  const n = g.getAttribute('position').count;
+  const faces = Math.floor(n / 3);
+  if (faces > width * height) {
+    throw new Error(`The geometry has ${faces} triangles, more than the ${width}×${height} atlas has texels`);
+  }
+  const uv = new Float32Array(n * 2);
+  for (let k = 0; k < faces; k++) {
+    const u = ((k % width) + 0.5) / width;
+    const v = 1 - (Math.floor(k / width) + 0.5) / height;
+    for (let j = 6 * k; j < 6 * k + 6; j += 2) { uv[j] = u; uv[j + 1] = v; }
+  }
+  g.setAttribute('uv', new BufferAttribute(uv, 2));
+  return g;
 }
 
 /** PNG bytes -> ImageBitmap, unpremultiplied, no colour conversion (features live in alpha too). */

@@ -2,7 +2,7 @@
 // MobileNeRF, measure fps, run the smoothness benchmark. See client/README.md.
 import * as THREE from 'three';
 import { DeferredRenderer, featureTexture } from './renderer.js';
-import { fetchManifest, fetchAssets, decodeBlob, preloadDecoders, getJSON } from './loader.js';
+import { fetchManifest, fetchAssets, decodeBlob, preloadDecoders, implicitTexels, getJSON } from './loader.js';
 import { deviceClass } from './device.js';
 import { fromRecord, resized, meanPose, ViewControls } from './camera.js';
 import { measure, postReport, recordRun, recordedRun, userAgentLabel } from './bench.js';
@@ -223,9 +223,11 @@ async function load({ pinned = null, initial = false } = {}) {
   const tFetched = performance.now();
   if (seq !== state.loadSeq) return;
   ui.loadStatus('decoding…');
-  const [geometry, img0, img1, mlp] = await Promise.all(
+  const [decoded, img0, img1, mlp] = await Promise.all(
     ['geometry', 'feat0', 'feat1', 'mlp'].map((role) => results[role]),
   );
+  // no texture coordinates (qt 0): triangle k samples texel k
+  const geometry = decoded.getAttribute('uv') ? decoded : implicitTexels(decoded, img0.width, img0.height);
   if (img0.width !== img1.width || img0.height !== img1.height) {
     throw new Error(`The feature textures differ in size (${img0.width}×${img0.height} vs ${img1.width}×${img1.height})`);
   }

@@ -59,6 +59,15 @@ def test_the_factory_catalog_is_valid(doc: Doc) -> None:
     assert validate_catalog(doc) == doc
 
 
+def test_qt_zero_implicit_texel_addressing_is_a_knob_value(doc: Doc) -> None:
+    doc["variants"]["16"][0]["knobs"]["qt"] = 0
+    assert validate_catalog(doc)["variants"]["16"][0]["knobs"]["qt"] == 0
+    for bad in (9, 1, False):
+        doc["variants"]["16"][0]["knobs"]["qt"] = bad
+        with pytest.raises(CatalogError, match="qt"):
+            validate_catalog(doc)
+
+
 def test_validation_does_not_change_its_input(doc: Doc) -> None:
     before = copy.deepcopy(doc)
     validate_catalog(doc)

@@ -139,7 +139,7 @@ def test_width_must_be_a_positive_int(width: object) -> None:
 
 def test_id_and_keys() -> None:
     assert EXAMPLE.id == "w16-bd4-cf5-cs1-pl9-qp11-qt12-dl6"
-    assert EXAMPLE.texture_key == (4, 5, 1, 9)
+    assert EXAMPLE.texture_key == (4, 5, 1, 9, -1)  # -1: the trained atlas order
     assert EXAMPLE.geometry_key == (11, 12, 6)
     assert EXAMPLE.quality_key == (16, 4, 11, 12)
     assert EXAMPLE.as_dict() == {

@@ -123,11 +123,13 @@ def test_catalog_lists_only_pareto_variants_with_their_blobs(store: Path, publis
     v = doc["variants"][str(doc["widths"][0])][0]
     k = Knobs.from_dict(v["width"], v["knobs"])
     assert decode_mlp(blobs.read(v["blobs"]["mlp"]["sha256"])).width == k.width
-    mesh = decode_geometry(blobs.read(v["blobs"]["geometry"]["sha256"]))
-    model = Representation.load(scene_work(store, "small") / "train" / "model")
-    assert mesh.n_faces == model.mesh.n_faces
     feat0 = decode_png(blobs.read(v["blobs"]["feat0"]["sha256"]))
+    model = Representation.load(scene_work(store, "small") / "train" / "model")
     assert feat0.shape == model.atlas.feat0.shape
+    # qt 0 geometry (implicit texel addressing) needs the atlas size
+    size = (feat0.shape[1], feat0.shape[0])
+    mesh = decode_geometry(blobs.read(v["blobs"]["geometry"]["sha256"]), size)
+    assert mesh.n_faces == model.mesh.n_faces
     assert len(doc["cameras"]) == len(model.frames)
 
 
