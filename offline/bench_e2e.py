@@ -704,23 +704,38 @@ def _pct(x: float | None) -> str:
 
 
 def targets(
-    run: SceneRun, rows: list[dict[str, Any]], head: dict[str, Any]
+    run: SceneRun, rows: list[dict[str, Any]], head: dict[str, Any], where: dict[str, Any]
 ) -> list[dict[str, Any]]:
-    """Issue 7's targets for one scene, each ``{check, target, measured, ok}``."""
+    """Issue 7's targets for one scene, each ``{check, target, measured, ok}`` (and
+    ``why`` for a missed latency reduction, from ``analysis``'s ``where``)."""
     scene_type = run.catalog["scene"]["type"]
     h = head[run.headline_net]
     out: list[dict[str, Any]] = []
 
-    def add(check: str, target: str, measured: str, ok: bool | None) -> None:
-        out.append({"check": check, "target": target, "measured": measured, "ok": ok})
+    def add(check: str, target: str, measured: str, ok: bool | None, why: str = "") -> None:
+        out.append({"check": check, "target": target, "measured": measured, "ok": ok, "why": why})
 
     goal = REDUCTION_TARGETS.get(scene_type)
     red = h["latency_reduction"]
+    why = ""
+    if goal is not None and red is not None and red < goal:
+        n, b = where["parts"]["nerfhub"], where["parts"]["baseline"]
+        shared = sum((b[k] or 0.0) for k in ("manifest_ms", "decode_ms", "render_ms"))
+        why = (
+            f"missed by {100 * (goal - red):.1f} points: the bytes are "
+            f"{_pct(h['size_reduction'])} smaller and the download was "
+            f"{_pct(where['baseline_download_share'])} of the baseline's latency, so the "
+            f"smaller download alone allows {_pct(where['download_bound'])}; the other parts "
+            f"(manifest, decode, first frame: {shared:.0f} ms for the baseline, "
+            f"{sum((n[k] or 0.0) for k in ('manifest_ms', 'decode_ms', 'render_ms')):.0f} ms "
+            "for nerfhub) do not shrink with the bytes"
+        )
     add(
         f"latency reduction at {run.headline_net} ({h['device']})",
         f">= {_pct(goal)}" if goal is not None else "reported",
         _pct(red),
         None if goal is None or red is None else red >= goal,
+        why,
     )
     bw = sorted((n for n in run.networks), key=lambda n: -run.networks[n][0])
     reds = [head[n]["latency_reduction"] for n in bw]
@@ -918,6 +933,12 @@ def report_md(doc: dict[str, Any]) -> str:
             lines.append(
                 f"| {scene['name']} | {t['check']} | {t['target']} | {t['measured']} | {mark} |"
             )
+    misses = [
+        (scene["name"], t) for scene in doc["scenes"] for t in scene["targets"] if t.get("why")
+    ]
+    if misses:
+        lines.append("")
+        lines += [f"- **{name}**, {t['check']}: {t['why']}." for name, t in misses]
     lines += ["", "### Where the headline's latency goes", ""]
     lines += [
         "Medians of the parts (ms) of the headline loads: manifest (request to manifest), "
@@ -1134,6 +1155,7 @@ def cmd_bench_e2e(args: argparse.Namespace) -> int:
         finally:
             browser.close()
     heads = {run.name: headline(run, rows) for run, rows, _ in runs}
+    wheres = {run.name: analysis(heads[run.name], rows, run) for run, rows, _ in runs}
     doc: dict[str, Any] = {
         "schema": 2,
         "generated": datetime.now(UTC).isoformat(timespec="seconds"),
@@ -1161,8 +1183,8 @@ def cmd_bench_e2e(args: argparse.Namespace) -> int:
                 "benchmark_here": run.benchmark,
                 "headline_network": run.headline_net,
                 "sweep_network": run.sweep_net,
-                "targets": targets(run, rows, heads[run.name]),
-                "analysis": analysis(heads[run.name], rows, run),
+                "targets": targets(run, rows, heads[run.name], wheres[run.name]),
+                "analysis": wheres[run.name],
                 "training": run.training,
                 "points": rows,
                 "loads": run.loads,
