@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import re
 from collections.abc import AsyncIterator
 from typing import Any
 
@@ -166,16 +167,42 @@ async def handle_scene(request: web.Request) -> web.Response:
     return web.Response(body=body, content_type="application/json", headers=headers)
 
 
+class CameraNotFound(InputError):  # noqa: N818 (names what happened)
+    """``?view=SPLIT:INDEX`` names no camera of the scene (404)."""
+
+    http_status = 404
+
+
+_VIEW = re.compile(r"([a-z]{1,16}):([0-9]{1,6})")
+
+
+def _view(query: Any) -> tuple[str, int] | None:
+    """The ``view=SPLIT:INDEX`` filter of ``/cameras`` (the viewer's own ``view`` syntax)."""
+    extra = sorted(set(query) - {"view"})
+    if extra:
+        raise InputError(
+            f"GET /scenes/NAME/cameras takes only ?view=SPLIT:INDEX, not {', '.join(extra)}"
+        )
+    if "view" not in query:
+        return None
+    values = query.getall("view")
+    m = _VIEW.fullmatch(values[0]) if len(values) == 1 else None
+    if m is None:
+        raise InputError(f"view={values[0][:40]!r}: expected one SPLIT:INDEX, e.g. test:0")
+    return m.group(1), int(m.group(2))
+
+
 async def handle_cameras(request: web.Request) -> web.Response:
     """``GET /scenes/{name}/cameras``: the dataset cameras of the current catalog (split,
     index, image name, c2w, intrinsics, size), so a viewer can render exactly a dataset
-    view (``/?scene=NAME&view=SPLIT:INDEX``). Not negotiated; its ETag is the catalog's."""
+    view (``/?scene=NAME&view=SPLIT:INDEX``). ``?view=SPLIT:INDEX``: only that camera (a
+    deep link's first frame needs no other; lego's 400 cameras are 177 KB). Not
+    negotiated; its ETag is the catalog's (and the view's)."""
     from nerfhub.server.app import SOURCE
 
-    if request.query:
-        raise InputError("GET /scenes/NAME/cameras takes no query parameters")
+    view = _view(request.query)
     cat = await request.app[SOURCE].catalog(request.match_info["name"])
-    etag = f'"{cat.sha256}"'
+    etag = f'"{cat.sha256}"' if view is None else f'"{cat.sha256}-{view[0]}-{view[1]}"'
     headers = {
         "ETag": etag,
         "Cache-Control": "public, max-age=60",
@@ -185,8 +212,16 @@ async def handle_cameras(request: web.Request) -> web.Response:
     if none_match(request.headers.get("If-None-Match"), etag):
         return web.Response(status=304, headers=headers)
     doc = cat.prepared.document
+    cameras = doc["cameras"]
+    if view is not None:
+        cameras = [c for c in cameras if c["split"] == view[0] and int(c["index"]) == view[1]]
+        if not cameras:
+            raise CameraNotFound(
+                f"scene {doc['name']!r} has no camera {view[0]}:{view[1]}; "
+                f"GET /scenes/{doc['name']}/cameras lists them"
+            )
     body = json.dumps(
-        {"scene": doc["name"], "type": doc["scene"]["type"], "cameras": doc["cameras"]},
+        {"scene": doc["name"], "type": doc["scene"]["type"], "cameras": cameras},
         separators=(",", ":"),
     ).encode()
     return web.Response(body=body, content_type="application/json", headers=headers)

@@ -146,7 +146,10 @@ function context() {
 
 async function loadCameras() {
   if (state.cameras) return state.cameras;
-  const doc = await getJSON(`/scenes/${encodeURIComponent(state.scene)}/cameras`, { cache: 'no-cache' });
+  // a deep link (view=SPLIT:INDEX) renders that camera alone, with no controls: fetch just
+  // it (lego's 400 cameras are 177 KB, more than half a small variant)
+  const only = state.view ? `?view=${encodeURIComponent(state.view)}` : '';
+  const doc = await getJSON(`/scenes/${encodeURIComponent(state.scene)}/cameras${only}`, { cache: 'no-cache' });
   if (!doc || !Array.isArray(doc.cameras) || doc.cameras.length === 0) {
     throw new Error(`The scene ${state.scene} has no cameras`);
   }

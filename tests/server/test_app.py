@@ -280,6 +280,28 @@ async def test_cameras_of_the_current_catalog(client: Any) -> None:
     assert (await client.get("/scenes/demo/cameras?x=1")).status == 400
 
 
+async def test_cameras_of_one_view(client: Any) -> None:
+    """``?view=SPLIT:INDEX``: only that camera (a deep link's first frame needs no other)."""
+    every = await (await client.get("/scenes/demo/cameras")).json()
+    want = next(c for c in every["cameras"] if c["split"] == "test" and c["index"] == 0)
+    resp = await client.get("/scenes/demo/cameras?view=test:0")
+    assert resp.status == 200
+    assert (await resp.json())["cameras"] == [want]
+    whole = await client.get("/scenes/demo/cameras")
+    assert resp.headers["ETag"] != whole.headers["ETag"]
+    again = await client.get(
+        "/scenes/demo/cameras?view=test:0", headers={"If-None-Match": resp.headers["ETag"]}
+    )
+    assert again.status == 304
+    missing = await client.get("/scenes/demo/cameras?view=test:999")
+    assert missing.status == 404
+    assert "test:999" in (await missing.json())["error"]["message"]
+    for bad in ("test", "test:x", "TEST:0", "test:0&view=test:1", "test:0&x=1"):
+        r = await client.get(f"/scenes/demo/cameras?view={bad}")
+        assert r.status == 400, bad
+        assert "view" in (await r.json())["error"]["message"] or "x" in bad
+
+
 async def test_a_blob_removed_from_the_store_is_404_not_500(
     aiohttp_client: Any, settings: Settings, store: Path
 ) -> None:
