@@ -50,7 +50,7 @@ from nerfhub.offline.atlas import FeatureAtlas, truncate_bits
 from nerfhub.offline.layout import (
     IMPLICIT_QT,
     coder,
-    decode_positions,
+    draco_mesh,
     draco_order,
     encode_positions,
     implicit_atlas,
@@ -337,20 +337,14 @@ def decode_geometry(data: bytes, atlas_size: tuple[int, int] | None = None) -> M
     """The mesh a Draco decoder (three's DRACOLoader) sees: positions, uvs, triangles. A
     geometry without texture coordinates (``qt`` 0) needs the atlas' ``(width, height)``:
     its triangle k samples texel k."""
-    try:
-        decoded = DracoPy.decode(bytes(data))
-    except (DracoPy.FileTypeException, ValueError, RuntimeError, TypeError) as exc:
-        raise InputError(f"malformed Draco geometry: {exc}") from exc
-    if not isinstance(decoded, DracoPy.DracoMesh) or decoded.faces is None:
-        raise InputError("Draco geometry holds a point cloud, not a triangle mesh")
+    decoded = draco_mesh(data)
     if decoded.tex_coord is None:
         if atlas_size is None:
             raise InputError(
                 "Draco geometry has no texture coordinates (implicit texel addressing): "
                 "decode it with the atlas size"
             )
-        points, faces = decode_positions(data)
-        return implicit_mesh(points, faces, int(atlas_size[0]), int(atlas_size[1]))
+        return implicit_mesh(decoded.points, decoded.faces, int(atlas_size[0]), int(atlas_size[1]))
     try:
         return Mesh(
             vertices=np.asarray(decoded.points, dtype=np.float32),

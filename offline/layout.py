@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import hashlib
 from collections import OrderedDict
+from typing import Any
 
 import DracoPy
 import numpy as np
@@ -98,14 +99,20 @@ def encode_positions(mesh: Mesh, qp: int, level: int) -> bytes:
         raise InputError(f"Draco could not encode the mesh: {exc}") from exc
 
 
-def decode_positions(data: bytes) -> tuple[NDArray[np.float32], NDArray[np.int64]]:
-    """(points, faces) of Draco bytes, in the decoder's order."""
+def draco_mesh(data: bytes) -> Any:
+    """The ``DracoPy.DracoMesh`` of Draco bytes (a triangle mesh, else InputError)."""
     try:
         decoded = DracoPy.decode(bytes(data))
     except (DracoPy.FileTypeException, ValueError, RuntimeError, TypeError) as exc:
         raise InputError(f"malformed Draco geometry: {exc}") from exc
     if not isinstance(decoded, DracoPy.DracoMesh) or decoded.faces is None:
         raise InputError("Draco geometry holds a point cloud, not a triangle mesh")
+    return decoded
+
+
+def decode_positions(data: bytes) -> tuple[NDArray[np.float32], NDArray[np.int64]]:
+    """(points, faces) of Draco bytes, in the decoder's order."""
+    decoded = draco_mesh(data)
     return np.asarray(decoded.points, np.float32), np.asarray(decoded.faces, np.int64)
 
 
