@@ -246,7 +246,10 @@ def texture_grid() -> list[tuple[int, int, int, int]]:
 
 def geometry_grid() -> list[tuple[int, int, int]]:
     """Every (QP, QT, Draco-CL): 9 · 6 · 7 = 378 geometry encodings (QT 0 included)."""
-    return list(itertools.product(*(knob_values(k) for k in ("qp", "qt", "draco_cl"))))
+    return [
+        (qp, qt, cl)
+        for qp, qt, cl in itertools.product(*(knob_values(k) for k in ("qp", "qt", "draco_cl")))
+    ]
 
 
 @dataclass
