@@ -96,7 +96,9 @@ class Jobs:
             n_workers=n,
             threads_per_worker=1,  # XLA and numba use every core of a worker themselves
             processes=True,
-            dashboard_address=None,
+            # a free port: None means 8787, which a second build on the machine would find
+            # taken (a warning, an error under pytest's -W error)
+            dashboard_address="127.0.0.1:0",
             memory_limit=0,  # the OS decides; the nanny must not kill a training job
             silence_logs=logging.ERROR,
         )

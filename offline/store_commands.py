@@ -23,7 +23,14 @@ def _profile_config(args: argparse.Namespace, seed: int) -> ProfileConfig:
     if args.workers < 0:
         raise InputError(f"--workers must be >= 0, got {args.workers}")
     search = SearchConfig(pop_size=args.population, max_generations=args.generations, seed=seed)
-    return ProfileConfig(search=search, views=args.views, workers=args.workers, exact=args.exact)
+    workers = args.workers
+    if workers == 0 and args.scheduler is None and _in_process_default():
+        workers = 1  # as the training jobs (``_jobs``): this process on 1-2 CPUs
+    return ProfileConfig(search=search, views=args.views, workers=workers, exact=args.exact)
+
+
+def _in_process_default() -> bool:
+    return multiprocessing.cpu_count() <= IN_PROCESS_UP_TO_CPUS
 
 
 #: the default LocalCluster's size cap (the build has at most widths x bits + 1 jobs at once)
@@ -41,10 +48,9 @@ def _jobs(args: argparse.Namespace) -> Jobs | None:
     if args.scheduler is not None:
         check_address(args.scheduler)
         return Jobs.open(args.scheduler)
-    cpus = multiprocessing.cpu_count()
-    if args.workers == 1 or (args.workers == 0 and cpus <= IN_PROCESS_UP_TO_CPUS):
+    if args.workers == 1 or (args.workers == 0 and _in_process_default()):
         return None
-    return Jobs.open(None, args.workers or min(cpus, MAX_LOCAL_WORKERS))
+    return Jobs.open(None, args.workers or min(multiprocessing.cpu_count(), MAX_LOCAL_WORKERS))
 
 
 def _bars() -> Any:
