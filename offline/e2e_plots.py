@@ -73,6 +73,27 @@ def _row(rows: list[dict[str, Any]], **match: Any) -> dict[str, Any] | None:
     return next((r for r in rows if all(r[k] == v for k, v in match.items())), None)
 
 
+def _paired_bars(
+    ax: Any,
+    rows: list[dict[str, Any]],
+    devices: list[dict[str, Any]],
+    net: str,
+    key: str,
+    scale: float = 1.0,
+) -> None:
+    """nerfhub's and the baseline's ``key`` per device class at the default context on
+    ``net``: two bars per class, medians with min-max error bars."""
+    width = 0.38
+    for j, (tag, name) in enumerate(TAGS):
+        stats = []
+        for dev in devices:
+            row = _row(rows, device=dev["id"], context="default", network=net)
+            stats.append(None if row is None else row[tag][key])
+        xs = np.arange(len(devices)) + (j - 0.5) * width
+        err = [[e * scale for e in side] for side in _err(stats)]
+        ax.bar(xs, [_med(s) * scale for s in stats], width, yerr=err, capsize=3, label=name)
+
+
 def latency_parts(
     scene: str, rows: list[dict[str, Any]], devices: list[dict[str, Any]], net: str, out: Path
 ) -> str:
@@ -121,14 +142,7 @@ def smoothness(
     """Fig. 15: fps per device class, nerfhub vs the baseline, with the 30 fps target."""
     plt = _plt()
     fig, ax = plt.subplots(figsize=(5.6, 3.4))
-    width = 0.38
-    for j, (tag, name) in enumerate(TAGS):
-        stats = []
-        for dev in devices:
-            row = _row(rows, device=dev["id"], context="default", network=net)
-            stats.append(None if row is None else row[tag]["fps"])
-        xs = np.arange(len(devices)) + (j - 0.5) * width
-        ax.bar(xs, [_med(s) for s in stats], width, yerr=_err(stats), capsize=3, label=name)
+    _paired_bars(ax, rows, devices, net, "fps")
     ax.axhline(30, color="C3", ls="--", lw=1, label="target 30 fps")
     ax.set_xticks(range(len(devices)), [_label(d) for d in devices], fontsize=7)
     ax.set_yscale("log")
@@ -144,7 +158,6 @@ def size_quality(
     """Fig. 16: bytes, PSNR and SSIM per device class, nerfhub vs the baseline."""
     plt = _plt()
     fig, axes = plt.subplots(1, 3, figsize=(9.6, 3.2))
-    width = 0.38
     gt = any(r["baseline"]["psnr_gt_db"] is not None for r in rows if r["context"] == "default")
     panels = [
         ("bytes", "size (MB)", 1e-6),
@@ -152,15 +165,7 @@ def size_quality(
         ("ssim_gt" if gt else "ssim_ref", "SSIM" + (" vs GT" if gt else " vs ref"), 1),
     ]
     for ax, (key, ylabel, scale) in zip(axes, panels, strict=True):
-        for j, (tag, name) in enumerate(TAGS):
-            stats = []
-            for dev in devices:
-                row = _row(rows, device=dev["id"], context="default", network=net)
-                stats.append(None if row is None else row[tag][key])
-            xs = np.arange(len(devices)) + (j - 0.5) * width
-            ys = [_med(s) * scale for s in stats]
-            err = [[e * scale for e in side] for side in _err(stats)]
-            ax.bar(xs, ys, width, yerr=err, capsize=3, label=name)
+        _paired_bars(ax, rows, devices, net, key, scale)
         ax.set_xticks(range(len(devices)), [_label(d) for d in devices], fontsize=6)
         ax.set_ylabel(ylabel, fontsize=8)
         if key != "bytes":
