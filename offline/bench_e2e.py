@@ -17,7 +17,7 @@ records:
   variant's frame in the same browser (``ref``), and against the dataset's ground-truth
   image where the catalog's provenance names a dataset folder that exists (``gt``);
 - **smoothness**: the mean of the viewer's ``nerfhub:fps`` events over the 5 s after the
-  first frame.
+  first frame (on the sweep network's loads only, see below).
 
 A load's numbers depend only on the variant fetched and the network, so for every
 (network, repetition) each *distinct* variant the contexts negotiate is loaded once,
@@ -25,9 +25,13 @@ negotiated (the first context that picks it, checked against the manifest), and 
 baseline once, pinned (``variant=baseline``); every context then reports the loads of its
 variant. Contexts: the paper's default (0 dB, 30 fps) on every network; fps targets
 15/30/45/60 (Fig. 17) and tolerances 0/0.5/1/2 dB (Fig. 18) on the headline network
-(``paper-equivalent`` when it is asked, else the first). The 5 s fps window runs on loads
-of variants a measured class negotiated and of the baseline; a simulated class's fps is its
-LUT's, so loads only simulated classes chose end at the first frame.
+(``paper-equivalent`` when it is asked, else the first). The 5 s fps window runs on that
+network's loads of variants a measured class negotiated and of the baseline; a simulated
+class's fps is its LUT's, so loads only simulated classes chose end at the first frame. A
+row on another network reports the fps of the same variant (negotiated, or the pinned
+baseline) on the sweep network, and says so (``fps_network``): the window starts at the
+first frame, after the last byte has arrived, so the network does not enter it, and the
+other networks' loads end at the first frame too.
 
 Device classes: ``this-browser`` (this machine's Chromium, measured end to end; outside
 ``--quick`` the viewer's own smoothness benchmark runs first, at the view's resolution, so
@@ -406,8 +410,10 @@ class SceneRun:
         return self.headline_net
 
     def measured_fps_needed(self, variant: str) -> bool:
-        """Whether a load of ``variant`` needs its 5 s fps window: a measured device class
-        negotiated it (or it is the baseline); simulated classes take fps from their LUT."""
+        """Whether a load of ``variant`` on the sweep network needs its 5 s fps window: a
+        measured device class negotiated it (or it is the baseline); simulated classes take
+        fps from their LUT. Loads on the other networks never need it (``points`` reuses the
+        sweep network's fps)."""
         if variant == "baseline":
             return True
         return any(
@@ -555,9 +561,10 @@ def run_scene(
             jobs = [*todo.items(), ("baseline", f"scene={run.name}&{view_q}&variant=baseline")]
             for vid, query in jobs:
                 t = time.monotonic()
-                load = browser_load(
-                    browser, base, query, cond, fps_window=run.measured_fps_needed(vid)
-                )
+                # the fps window starts at the first frame, after the last byte: the network
+                # does not enter it, so it runs on the sweep network only (``points`` reuses it)
+                window = net == run.sweep_net and run.measured_fps_needed(vid)
+                load = browser_load(browser, base, query, cond, fps_window=window)
                 score(load)
                 if vid != "baseline" and load["variant"] != vid:
                     raise InputError(
@@ -591,8 +598,28 @@ def device_latency(load: dict[str, Any], dev: Device, scene_type: str) -> dict[s
 
 
 def points(run: SceneRun) -> list[dict[str, Any]]:
-    """Every (device, context, network): negotiated vs baseline, medians with min-max."""
+    """Every (device, context, network): negotiated vs baseline, medians with min-max.
+
+    A measured class's fps on a network whose loads carry none (the 5 s window runs on the
+    sweep network only) is that of the same variant's loads on the sweep network (the
+    negotiated variant's for ``nerfhub``, the pinned baseline's for ``baseline``); the row's
+    ``fps_network`` names the network its fps was measured on (``None`` for a simulated
+    class, whose fps is its LUT's)."""
     scene_type = run.catalog["scene"]["type"]
+
+    def loads_of(net: str, variant: str | None) -> list[dict[str, Any]]:
+        """The negotiated loads of ``variant`` on ``net``, or its pinned ones (``None``)."""
+        return [
+            ld
+            for ld in run.loads
+            if ld["network"] == net
+            and (
+                ld["kind"] == "pinned"
+                if variant is None
+                else ld["kind"] == "negotiated" and ld["variant"] == variant
+            )
+        ]
+
     out = []
     for dev in run.devices:
         for ctx in run.contexts:
@@ -600,14 +627,16 @@ def points(run: SceneRun) -> list[dict[str, Any]]:
             for net in run.networks:
                 if ctx.name != "default" and net != run.sweep_net:
                     continue
-                mine = [
-                    ld
-                    for ld in run.loads
-                    if ld["network"] == net
-                    and ld["kind"] == "negotiated"
-                    and ld["variant"] == neg["variant"]
-                ]
-                base = [ld for ld in run.loads if ld["network"] == net and ld["kind"] == "pinned"]
+                mine, base = loads_of(net, neg["variant"]), loads_of(net, None)
+                fps_net: str | None = None
+                fps_mine, fps_base = mine, base
+                if not dev.simulated:
+                    fps_net = net
+                    measured = any(ld["fps"] is not None for ld in (*mine, *base))
+                    if not measured and net != run.sweep_net:
+                        fps_net = run.sweep_net
+                        fps_mine = loads_of(fps_net, neg["variant"])
+                        fps_base = loads_of(fps_net, None)
                 row: dict[str, Any] = {
                     "device": dev.id,
                     "simulated": dev.simulated,
@@ -619,9 +648,14 @@ def points(run: SceneRun) -> list[dict[str, Any]]:
                     "variant": neg["variant"],
                     "width": neg["width"],
                     "rule": neg["rule"],
+                    "fps_network": fps_net,
                 }
-                for tag, loads in (("nerfhub", mine), ("baseline", base)):
+                for tag, loads, fps_loads in (
+                    ("nerfhub", mine, fps_mine),
+                    ("baseline", base, fps_base),
+                ):
                     seen = [device_latency(ld, dev, scene_type) for ld in loads]
+                    fps_seen = [device_latency(ld, dev, scene_type) for ld in fps_loads]
                     row[tag] = {
                         "latency_ms": summary([s["latency_ms"] for s in seen]),
                         "network_ms": summary([ld["network_ms"] for ld in loads]),
@@ -630,7 +664,7 @@ def points(run: SceneRun) -> list[dict[str, Any]]:
                         "decode_ms": summary([ld["parts"].get("decode_ms") for ld in loads]),
                         "render_ms": summary([s["render_ms"] for s in seen]),
                         "bytes": summary([ld["bytes"] for ld in loads]),
-                        "fps": summary([s["fps"] for s in seen]),
+                        "fps": summary([s["fps"] for s in fps_seen]),
                         "psnr_ref_db": summary([ld["psnr_ref_db"] for ld in loads]),
                         "ssim_ref": summary([ld["ssim_ref"] for ld in loads]),
                         "psnr_gt_db": summary([ld.get("psnr_gt_db") for ld in loads]),
@@ -668,6 +702,7 @@ def headline(run: SceneRun, rows: list[dict[str, Any]]) -> dict[str, Any]:
             "psnr_basis": "ground truth" if gt else f"frame of {run.reference['variant']}",
             "fps": med(n["fps"]),
             "baseline_fps": med(b["fps"]),
+            "fps_network": row["fps_network"],
             "device": widest.id + (" (simulated)" if widest.simulated else ""),
             "variant": row["variant"],
             "width": row["width"],
@@ -858,6 +893,16 @@ def report_md(doc: dict[str, Any]) -> str:
         "",
     ]
     lines += [f"- {k}: {v}" for k, v in doc["machine"].items()]
+    # the fps window runs on the sweep network's loads only (one network: every load)
+    sweeps = " / ".join(sorted({f"`{s['sweep_network']}`" for s in doc["scenes"]}))
+    several = len(doc["networks"]) > 1
+    fps_where = f"the {sweeps} network's loads" if several else "every load"
+    fps_reuse = (
+        ", and reused for the same variant on the other networks: the window starts after "
+        "the last byte, so the network does not enter it"
+        if several
+        else ""
+    )
     lines += [
         "",
         "## Method",
@@ -869,11 +914,11 @@ def report_md(doc: dict[str, Any]) -> str:
         "the manifest's `startTime`). Quality = PSNR/SSIM of the captured frame against the "
         "highest-quality variant's frame in the same browser (`ref`) and against the "
         "dataset image where the dataset is present (`gt`). fps = mean of `nerfhub:fps` over "
-        "5 s after the first frame, measured on every load of a variant this browser's "
+        f"5 s after the first frame, measured on {fps_where} of a variant this browser's "
         "class negotiated and of the baseline (a simulated class's fps is its LUT's, so "
-        "loads only simulated classes chose skip the 5 s). Each distinct variant is loaded "
-        "once per (network, repetition) and shared by the contexts that negotiate it; the "
-        "fps and tolerance sweeps run on the headline network; the baseline is pinned "
+        f"loads only simulated classes chose skip the 5 s){fps_reuse}. Each distinct variant "
+        "is loaded once per (network, repetition) and shared by the contexts that negotiate "
+        "it; the fps and tolerance sweeps run on the headline network; the baseline is pinned "
         "(`variant=baseline`). Medians with [min–max] over the repetitions. A simulated "
         "device's render time and fps come from its LUT, whose rates are at the canvas its "
         "file names (the paper's 800×800 / 1008×756), while this browser renders the dataset "

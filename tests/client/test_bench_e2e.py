@@ -1,6 +1,7 @@
 """``nerfhub bench e2e --quick`` end to end (issue 7): its own server and Chromium on the
 small trained store, then the structure of e2e.json, positive latencies and bytes, the
-headline, the plots and the report."""
+headline, the plots and the report; and, without a browser, how ``points`` reports the
+fps of the networks whose loads skip the 5 s window."""
 
 from __future__ import annotations
 
@@ -8,12 +9,163 @@ import json
 import subprocess
 import sys
 from pathlib import Path
+from typing import Any
 
 import pytest
 
-pytestmark = [pytest.mark.browser, pytest.mark.slow]
+from nerfhub.offline.bench_e2e import (
+    MEASURED_DEVICE,
+    Device,
+    SceneRun,
+    analysis,
+    contexts,
+    headline,
+    points,
+    report_md,
+    targets,
+)
 
 
+def _load(net: str, kind: str, variant: str, width: int, fps: float | None) -> dict[str, Any]:
+    """A load as ``run_scene`` records it (less the frame)."""
+    return {
+        "variant": variant,
+        "width": width,
+        "bytes": 1000 if kind == "pinned" else 400,
+        "latency_ms": 900.0 if net == "10" else 300.0,
+        "parts": {"manifest_ms": 20.0, "download_ms": 200.0, "decode_ms": 50.0, "render_ms": 30.0},
+        "network_ms": 210.0,
+        "fps_events": [] if fps is None else [fps],
+        "fps": fps,
+        "psnr_ref_db": 30.0,
+        "ssim_ref": 0.95,
+        "network": net,
+        "rep": 0,
+        "kind": kind,
+    }
+
+
+SWEEP = "paper-equivalent"
+
+
+def _run(networks: tuple[str, ...] = ("10", SWEEP)) -> SceneRun:
+    """A scene run on ``networks`` whose measured class negotiates ``w64`` and simulated class
+    ``w16``; only the sweep network's loads of ``w64`` and of the baseline have fps."""
+    lut = {"synthetic": {16: 40.0, 64: 10.0}}
+    sim = Device("sim", "a LUT", simulated=True, source="test", tables=lut)
+    dev = Device(MEASURED_DEVICE, "this machine's Chromium", simulated=False)
+    conds = {"10": (10.0, 80.0), SWEEP: (8.0, 10.0), "550": (550.0, 10.0)}
+    run = SceneRun(
+        name="s",
+        store=Path("store"),
+        catalog={"scene": {"type": "synthetic"}, "baseline": {"size_bytes": 1000}},
+        networks={n: conds[n] for n in networks},
+        devices=[dev, sim],
+        contexts=contexts(quick=True),
+        reps=1,
+        reference={"variant": "w64", "psnr_db": 31.0, "view": ["test", 0]},
+    )
+    for ctx in run.contexts:
+        run.negotiation[f"{dev.id}/{ctx.name}"] = {"variant": "w64", "width": 64, "rule": "r"}
+        run.negotiation[f"{sim.id}/{ctx.name}"] = {"variant": "w16", "width": 16, "rule": "r"}
+    for net in networks:
+        # the sweep network: the measured class's variant and the baseline have their window;
+        # another network: every load ends at the first frame
+        on = net == run.sweep_net
+        run.loads += [
+            _load(net, "negotiated", "w64", 64, 12.0 if on else None),
+            _load(net, "negotiated", "w16", 16, None),
+            _load(net, "pinned", "baseline", 16, 20.0 if on else None),
+        ]
+        if on:
+            run.loads += [
+                _load(net, "negotiated", "w64", 64, 14.0),
+                _load(net, "pinned", "baseline", 16, 22.0),
+            ]
+    return run
+
+
+def _doc(run: SceneRun) -> dict[str, Any]:
+    """The parts of e2e.json that ``report_md`` reads, as ``cmd_bench_e2e`` makes them."""
+    rows = points(run)
+    head = headline(run, rows)
+    where = analysis(head, rows, run)
+    scene = {
+        "name": run.name,
+        "store": str(run.store),
+        "baseline_bytes": 1000,
+        "reference": run.reference,
+        "ground_truth": None,
+        "sweep_network": run.sweep_net,
+        "targets": targets(run, rows, head, where),
+        "analysis": where,
+        "training": None,
+        "points": rows,
+        "plots": [],
+    }
+    return {
+        "generated": "now",
+        "command": "nerfhub bench e2e",
+        "machine": {},
+        "networks": run.networks,
+        "devices": [],
+        "headline": {run.name: head},
+        "scenes": [scene],
+    }
+
+
+def test_points_reuse_the_sweep_networks_fps() -> None:
+    run = _run()
+    assert run.sweep_net == SWEEP
+    dev, sim = run.devices
+    rows = points(run)
+    row = {(r["device"], r["context"], r["network"]): r for r in rows}
+    here, there = row[(dev.id, "default", SWEEP)], row[(dev.id, "default", "10")]
+    assert here["fps_network"] == there["fps_network"] == SWEEP
+    assert here["nerfhub"]["fps"] == {"median": 13.0, "min": 12.0, "max": 14.0, "n": 2}
+    assert here["baseline"]["fps"] == {"median": 21.0, "min": 20.0, "max": 22.0, "n": 2}
+    assert there["nerfhub"]["fps"] == here["nerfhub"]["fps"]
+    assert there["baseline"]["fps"] == here["baseline"]["fps"]
+    # everything but fps stays the row's own network's
+    assert there["nerfhub"]["latency_ms"] == {"median": 900.0, "min": 900.0, "max": 900.0, "n": 1}
+    assert here["nerfhub"]["latency_ms"]["median"] == 300.0
+    # only the default context is on the other network
+    assert (dev.id, "tol-2", SWEEP) in row
+    assert (dev.id, "tol-2", "10") not in row
+    # a simulated class's fps is its LUT's on every network
+    for net in (SWEEP, "10"):
+        s = row[(sim.id, "default", net)]
+        assert s["fps_network"] is None
+        assert s["nerfhub"]["fps"]["median"] == 40.0
+        assert s["baseline"]["fps"]["median"] == 40.0
+        assert s["nerfhub"]["render_ms"]["median"] == pytest.approx(25.0)
+    head = headline(run, rows)  # the measured class affords the widest MLP here
+    assert head["10"]["fps"] == head[SWEEP]["fps"] == 13.0
+    assert head["10"]["baseline_fps"] == head[SWEEP]["baseline_fps"] == 21.0
+    assert head["10"]["fps_network"] == SWEEP
+    fps_checks = [
+        t for t in targets(run, rows, head, analysis(head, rows, run)) if "fps at" in t["check"]
+    ]
+    assert [t["measured"] for t in fps_checks] == ["13.0 (baseline 21.0)", "40.0 (baseline 40.0)"]
+
+
+def test_report_says_where_fps_is_measured() -> None:
+    md = report_md(_doc(_run()))
+    assert "measured on the `paper-equivalent` network's loads" in md
+    assert "reused for the same variant on the other networks" in md
+    # the other network's row of the measured class shows the sweep network's fps
+    row = next(ln for ln in md.splitlines() if ln.startswith("| this-browser | default | 10 |"))
+    assert row.endswith("| 13.0 [12.0–14.0] | 21.0 [20.0–22.0] |"), row
+    # one network: every load of a measured variant has its window, nothing is reused
+    one = _run(("550",))
+    assert points(one)[0]["fps_network"] == "550"
+    md = report_md(_doc(one))
+    assert "measured on every load" in md
+    assert "reused" not in md
+
+
+@pytest.mark.browser
+@pytest.mark.slow
 @pytest.mark.timeout(600)
 def test_quick_mode_runs_end_to_end(viewer_store: Path, tmp_path: Path) -> None:
     out = tmp_path / "e2e"
@@ -40,12 +192,15 @@ def test_quick_mode_runs_end_to_end(viewer_store: Path, tmp_path: Path) -> None:
         assert ld["network_ms"] > 0
         assert set(ld["parts"]) == {"manifest_ms", "download_ms", "decode_ms", "render_ms"}
         assert sum(ld["parts"].values()) == pytest.approx(ld["latency_ms"], abs=1.0)
-        measured = ld["kind"] == "pinned" or any(
-            k.startswith("this-browser/") and n["variant"] == ld["variant"]
-            for k, n in scene["negotiation"].items()
+        measured = ld["network"] == scene["sweep_network"] and (
+            ld["kind"] == "pinned"
+            or any(
+                k.startswith("this-browser/") and n["variant"] == ld["variant"]
+                for k, n in scene["negotiation"].items()
+            )
         )
-        # the 5 s fps window runs where this browser's class needs it; a simulated class's
-        # fps is its LUT's
+        # the 5 s fps window runs where this browser's class needs it, on the sweep network;
+        # a simulated class's fps is its LUT's
         assert (ld["fps"] is not None and ld["fps"] > 0) if measured else ld["fps"] is None
         assert ld["psnr_ref_db"] > 10
         assert 0 < ld["ssim_ref"] <= 1
@@ -53,6 +208,7 @@ def test_quick_mode_runs_end_to_end(viewer_store: Path, tmp_path: Path) -> None:
     contexts = {p["context"] for p in scene["points"]}
     assert contexts == {"default", "tol-2"}
     for p in scene["points"]:
+        assert p["fps_network"] == (None if p["simulated"] else "550"), p
         for tag in ("nerfhub", "baseline"):
             assert p[tag]["latency_ms"]["median"] > 0, p
             assert p[tag]["bytes"]["median"] > 0, p
