@@ -28,7 +28,7 @@ from numpy.typing import NDArray
 
 from nerfhub.errors import InputError
 from nerfhub.offline.camera import Camera
-from nerfhub.offline.checkpoint import Checkpointer, TrainingDiverged, leaves, restore_like
+from nerfhub.offline.checkpoint import Checkpointer, TrainingDiverged
 from nerfhub.offline.space import SceneSpace
 
 F32 = NDArray[np.float32]
@@ -165,8 +165,10 @@ def visual_hull(
 
 
 # -- the differentiable part (JAX) --------------------------------------------------------
-def _trilinear(grid: Any, pts: Any, res: int) -> Any:
-    """Interpolate ``grid`` (res³, C) at unit points (M, 3); node-centred (docs/formats.md)."""
+def _trilinear(grid: Any, pts: Any, res: int, lookup: Any = None) -> Any:
+    """Interpolate ``grid`` (res³, C) at unit points (M, 3); node-centred (docs/formats.md).
+
+    With ``lookup`` (res³,) ``grid`` holds only some nodes' rows: node n is row lookup[n]."""
     import jax.numpy as jnp
 
     x = jnp.clip(pts, 0.0, 1.0) * (res - 1)
@@ -180,7 +182,8 @@ def _trilinear(grid: Any, pts: Any, res: int) -> Any:
             for dz in (0, 1):
                 wz = f[:, 2] if dz else 1.0 - f[:, 2]
                 idx = ((i0[:, 0] + dx) * res + (i0[:, 1] + dy)) * res + (i0[:, 2] + dz)
-                out = out + grid[idx] * (wx * wy * wz)[:, None]
+                row = idx if lookup is None else lookup[idx]
+                out = out + grid[row] * (wx * wy * wz)[:, None]
     return out
 
 
@@ -222,38 +225,44 @@ def composite(
 
 @functools.lru_cache(maxsize=8)
 def _make_step(res: int, shift: float, tv_weight: float, hard: float = 0.0) -> Callable[..., Any]:
-    """The jitted Adam step for one grid size (cached: a resumed or repeated run in the same
-    process does not recompile). The learning rate is an argument, so the optimizer state
-    holds no schedule and checkpoints stay plain arrays.
+    """The jitted sparse Adam step for one grid size (cached: a resumed or repeated run in
+    the same process does not recompile). The learning rate is an argument, so the optimizer
+    state holds no schedule and checkpoints stay plain arrays.
+
+    The step trains only the *active* nodes (``ActiveSet``): ``vals`` (K, 4) with their Adam
+    moments, ``lookup`` maps every grid node to its row. A dense Adam update of the 160³×4
+    grid cost 0.25 s a step on 2 cores, more than the rendering of 65k samples; a sample
+    only ever touches active nodes, so the result differs from dense Adam only in that an
+    untouched node keeps its value instead of coasting on its momentum (lazy Adam, as
+    sparse-voxel fields train: DVGO, Plenoxels).
 
     ``hard``: the binarization threshold of ``composite`` (0 = continuous opacity)."""
     import jax
     import jax.numpy as jnp
     import optax
 
-    def render(params: Any, pts: Any, delta: Any, ray: Any, start: Any, n_rays: int) -> Any:
+    tv_norm = float((res - 1) * res * res)  # the dense TV's mean over each axis' pairs
+
+    def render(vals: Any, lookup: Any, batch: dict[str, Any], n_rays: int) -> Any:
         """The continuous render, and the binarized one when ``hard`` (else None)."""
-        raw = _trilinear(params["grid"], pts, res)
-        sigma_delta = jax.nn.softplus(raw[:, 0] + shift) * delta
+        raw = _trilinear(vals, batch["pts"], res, lookup)
+        sigma_delta = jax.nn.softplus(raw[:, 0] + shift) * batch["delta"]
         rgb = jax.nn.sigmoid(raw[:, 1:])
+        ray, start = batch["ray"], batch["start"]
         soft = composite(sigma_delta, rgb, ray, start, n_rays)
         if hard <= 0.0:
             return soft, None
         return soft, composite(sigma_delta, rgb, ray, start, n_rays, hard)
 
-    def tv(grid: Any) -> Any:
-        d = grid[:, 0].reshape(res, res, res)
-        return (
-            jnp.mean((d[1:] - d[:-1]) ** 2)
-            + jnp.mean((d[:, 1:] - d[:, :-1]) ** 2)
-            + jnp.mean((d[:, :, 1:] - d[:, :, :-1]) ** 2)
-        )
+    def tv(vals: Any, act: dict[str, Any]) -> Any:
+        """Σ of squared neighbour differences of the raw density over every pair with an
+        active end (the inactive end's value is a constant), normalised as the dense mean."""
+        d = jnp.concatenate([vals[:, 0], act["fixed"]])
+        return jnp.sum((d[act["tv_a"]] - d[act["tv_b"]]) ** 2) / tv_norm
 
-    def loss_fn(params: Any, batch: dict[str, Any]) -> Any:
+    def loss_fn(vals: Any, batch: dict[str, Any], act: dict[str, Any]) -> Any:
         n_rays = batch["target"].shape[0]
-        soft, binary = render(
-            params, batch["pts"], batch["delta"], batch["ray"], batch["start"], n_rays
-        )
+        soft, binary = render(vals, act["lookup"], batch, n_rays)
 
         def mse_of(rgb: Any) -> Any:
             err = ((rgb - batch["target"]) ** 2).mean(-1) * batch["ray_mask"]
@@ -261,24 +270,104 @@ def _make_step(res: int, shift: float, tv_weight: float, hard: float = 0.0) -> C
 
         mse = mse_of(soft)
         if binary is None:
-            return mse + tv_weight * tv(params["grid"]), mse
+            return mse + tv_weight * tv(vals, act), mse
         # binarized phase: the hard render's loss, plus the continuous one that keeps the
         # density's gradients alive where the straight-through estimator saturates (an
         # opaque sample's soft opacity is ~1 and passes almost no gradient); the reported
         # loss is the hard render's, what the mesh will show
         hard_mse = mse_of(binary)
-        return hard_mse + mse + tv_weight * tv(params["grid"]), hard_mse
+        return hard_mse + mse + tv_weight * tv(vals, act), hard_mse
 
     adam = optax.scale_by_adam()
 
     @jax.jit
-    def step(params: Any, opt_state: Any, batch: dict[str, Any], lr: Any) -> Any:
-        (_, mse), grads = jax.value_and_grad(loss_fn, has_aux=True)(params, batch)
-        updates, opt_state = adam.update(grads, opt_state, params)
-        updates = jax.tree.map(lambda u: -lr * u, updates)
-        return optax.apply_updates(params, updates), opt_state, mse
+    def step(vals: Any, opt_state: Any, batch: dict[str, Any], act: dict[str, Any], lr: Any) -> Any:
+        (_, mse), grads = jax.value_and_grad(loss_fn, has_aux=True)(vals, batch, act)
+        updates, opt_state = adam.update(grads, opt_state, vals)
+        return vals - lr * updates, opt_state, mse
 
     return step
+
+
+class ActiveSet:
+    """The nodes one stretch of training can touch, and the host's dense copy of the grid.
+
+    A kept sample lies in an occupied cell (its nearest node is occupied), so the eight
+    corners it interpolates are within one node of an occupied one: the occupancy dilated
+    by one node is every node the loss reaches (plus, through the TV term, the pairs with
+    one end in it). Between two occupancy refreshes the step trains those rows only
+    (``_make_step``); ``sync`` writes them back into the dense grid and Adam moments, which
+    are what checkpoints hold. Row counts are padded to ``_bucket`` sizes (few jit shapes);
+    the last row is a spare that every node outside the set maps to.
+    """
+
+    def __init__(
+        self,
+        grid: NDArray[np.float32],
+        mu: NDArray[np.float32],
+        nu: NDArray[np.float32],
+        count: int,
+        occ: NDArray[np.bool_],
+    ) -> None:
+        from scipy.ndimage import maximum_filter
+
+        self.grid, self.mu, self.nu, self.count = grid, mu, nu, count
+        res = occ.shape[0]
+        active = maximum_filter(occ, size=3)
+        flat = active.reshape(-1)
+        self.slots = np.flatnonzero(flat)
+        k = len(self.slots)
+        size = _bucket(k + 1, 4096)
+        lookup = np.full(res**3, size - 1, np.int32)
+        lookup[self.slots] = np.arange(k, dtype=np.int32)
+        # TV pairs (n, n + axis step) with an active end; inactive ends index ``fixed``
+        node = np.arange(res**3, dtype=np.int64).reshape(res, res, res)
+        pa, pb = [], []
+        for ax in range(3):
+            lo = tuple(slice(0, -1) if a == ax else slice(None) for a in range(3))
+            hi = tuple(slice(1, None) if a == ax else slice(None) for a in range(3))
+            both = active[lo] | active[hi]
+            pa.append(node[lo][both])
+            pb.append(node[hi][both])
+        a, b = np.concatenate(pa), np.concatenate(pb)
+        ends = np.concatenate([a, b])
+        outside = np.unique(ends[~flat[ends]])
+        n_fixed = _bucket(len(outside) + 1, 4096)
+        fixed = np.zeros(n_fixed, np.float32)
+        fixed[: len(outside)] = grid[outside, 0]
+
+        def ext(n: NDArray[np.int64]) -> NDArray[np.int32]:
+            return np.where(flat[n], lookup[n], size + np.searchsorted(outside, n)).astype(np.int32)
+
+        n_pairs = _bucket(len(a) + 1, 4096)
+        tv_a = np.full(n_pairs, size - 1, np.int32)  # padding pairs: spare row with itself
+        tv_b = tv_a.copy()
+        tv_a[: len(a)], tv_b[: len(b)] = ext(a), ext(b)
+        self.size = size
+        self.act = {"lookup": lookup, "tv_a": tv_a, "tv_b": tv_b, "fixed": fixed}
+
+    def device_state(self) -> tuple[Any, Any]:
+        """The active rows and their Adam state, as the step takes them."""
+        import jax.numpy as jnp
+        import optax
+
+        def rows(a: NDArray[np.float32]) -> Any:
+            out = np.zeros((self.size, a.shape[1]), np.float32)
+            out[: len(self.slots)] = a[self.slots]
+            return jnp.asarray(out)
+
+        state = optax.ScaleByAdamState(
+            count=jnp.asarray(self.count, jnp.int32), mu=rows(self.mu), nu=rows(self.nu)
+        )
+        return rows(self.grid), state
+
+    def sync(self, vals: Any, opt_state: Any) -> None:
+        """Write the trained rows back into the dense grid and moments (host)."""
+        k = len(self.slots)
+        self.grid[self.slots] = np.asarray(vals)[:k]
+        self.mu[self.slots] = np.asarray(opt_state.mu)[:k]
+        self.nu[self.slots] = np.asarray(opt_state.nu)[:k]
+        self.count = int(opt_state.count)
 
 
 def _refine(
@@ -414,9 +503,6 @@ def train_field(
 
     ``alphas`` (synthetic scenes' masks) seed the occupancy with the visual hull.
     """
-    import jax.numpy as jnp
-    import optax
-
     config.validate()
     t_start = time.perf_counter()
     rays = RaySet.build(space, cameras, images)
@@ -457,14 +543,17 @@ def train_field(
                 grid_np, round(grid_np.shape[0] ** (1 / 3)), res, config.density_shift
             )
             opt_leaves, occ = None, None
-        params = {"grid": jnp.asarray(grid_np)}
-        opt_state = optax.scale_by_adam().init(params)
-        if opt_leaves is not None:
-            opt_state = restore_like(opt_state, opt_leaves)
+        if opt_leaves is not None:  # Adam's (count, mu, nu), dense, as checkpoints hold them
+            count, mu, nu = int(opt_leaves[0]), opt_leaves[1].copy(), opt_leaves[2].copy()
+        else:
+            count, mu, nu = 0, np.zeros_like(grid_np), np.zeros_like(grid_np)
+        grid_np = np.array(grid_np, np.float32)  # writable: the active rows sync into it
         train_step = _make_step(res, config.density_shift, config.tv_weight, hard_alpha)
         hull = None if alphas is None else _hull_at(space, res, cameras, alphas)
         if occ is None:
             occ = _occupancy(grid_np, res, config, hull)
+        active = ActiveSet(grid_np, mu, nu, count, occ)
+        vals, opt_state = active.device_state()
 
         def make_batch(i: int, occ: NDArray[np.bool_], step_len: float = step_len) -> Any:
             rng = np.random.default_rng([config.seed, i])
@@ -480,7 +569,10 @@ def train_field(
             pending: tuple[int, Future[Any]] | None = None
             for i in range(max(done, first), last):
                 if refresh(i):
-                    occ = _occupancy(np.asarray(params["grid"]), res, config, hull)
+                    active.sync(vals, opt_state)
+                    occ = _occupancy(grid_np, res, config, hull)
+                    active = ActiveSet(grid_np, active.mu, active.nu, active.count, occ)
+                    vals, opt_state = active.device_state()
                 if pending is not None and pending[0] == i:
                     batch = pending[1].result()
                 else:
@@ -492,7 +584,9 @@ def train_field(
                     else None
                 )
                 lr = config.lr * config.lr_final ** ((i - first) / max(steps, 1))
-                params, opt_state, mse = train_step(params, opt_state, batch, np.float32(lr))
+                vals, opt_state, mse = train_step(
+                    vals, opt_state, batch, active.act, np.float32(lr)
+                )
                 mse_f = float(mse)
                 if not math.isfinite(mse_f):
                     raise TrainingDiverged(
@@ -506,6 +600,7 @@ def train_field(
                     "loss": mse_f,
                     "psnr": -10 * math.log10(max(mse_f, 1e-10)),
                     "samples": int(batch["delta"].shape[0]),
+                    "active": len(active.slots),
                 }
                 if (i + 1) % 50 == 0 or i + 1 == last:
                     history.append(info)
@@ -514,17 +609,18 @@ def train_field(
                 if checkpointer is not None and (
                     (i + 1) % config.checkpoint_every == 0 or i + 1 == last
                 ):
+                    active.sync(vals, opt_state)
                     checkpointer.save(
                         i + 1,
                         {
-                            "grid": np.asarray(params["grid"]),
+                            "grid": grid_np,
                             "occ": occ,
-                            "opt": leaves(opt_state),
+                            "opt": [np.asarray(active.count, np.int32), active.mu, active.nu],
                             "history": history,
                         },
                     )
-        grid_np = np.asarray(params["grid"])
-        opt_leaves = leaves(opt_state)
+        active.sync(vals, opt_state)
+        opt_leaves = [np.asarray(active.count, np.int32), active.mu, active.nu]
         done = first = last
 
     if grid_np is None:
