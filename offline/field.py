@@ -309,6 +309,7 @@ class ActiveSet:
         count: int,
         occ: NDArray[np.bool_],
     ) -> None:
+        import jax.numpy as jnp
         from scipy.ndimage import maximum_filter
 
         self.grid, self.mu, self.nu, self.count = grid, mu, nu, count
@@ -344,7 +345,11 @@ class ActiveSet:
         tv_b = tv_a.copy()
         tv_a[: len(a)], tv_b[: len(b)] = ext(a), ext(b)
         self.size = size
-        self.act = {"lookup": lookup, "tv_a": tv_a, "tv_b": tv_b, "fixed": fixed}
+        # on the device once: a step would otherwise copy ~40 MB of indices in each time
+        self.act = {
+            k: jnp.asarray(v)
+            for k, v in (("lookup", lookup), ("tv_a", tv_a), ("tv_b", tv_b), ("fixed", fixed))
+        }
 
     def device_state(self) -> tuple[Any, Any]:
         """The active rows and their Adam state, as the step takes them."""
@@ -443,18 +448,31 @@ def pack_samples(
     dt = (step / np.maximum(dn, 1e-9))[:, None]  # parameter step giving `step` space units
     t = t0[:, None] + (k[None, :] + rng.random((len(idx), 1), dtype=np.float32)) * dt
     valid = t < t1[:, None]
-    pts = o[:, None, :] + t[..., None] * d[:, None, :]
-    unit = space.to_unit(pts).astype(np.float32)
+    # the rays in unit coordinates, float32, one axis at a time: the (rays × samples)
+    # arrays are most of the host's work per step (this ran beside the device step and
+    # took as long as it, in float64 and (rays × samples × 3) arrays)
+    lo = np.asarray(space.lo, np.float64)
+    extent = np.asarray(space.hi, np.float64) - lo
+    o_u = ((o - lo) / extent).astype(np.float32)
+    d_u = (d / extent).astype(np.float32)
     res = occ.shape[0]
-    cell = np.clip(np.rint(unit * (res - 1)).astype(np.int64), 0, res - 1)
-    valid &= occ[cell[..., 0], cell[..., 1], cell[..., 2]]
+    scale = np.float32(res - 1)
+    cell = np.zeros(t.shape, np.int32)
+    for ax in range(3):
+        u = o_u[:, ax, None] + t * d_u[:, ax, None]
+        c = np.rint(u * scale)
+        np.clip(c, 0, res - 1, out=c)
+        cell *= res
+        cell += c.astype(np.int32)
+    valid &= occ.reshape(-1)[cell]
     keep = np.flatnonzero(valid.any(axis=1))
     (n_rays,) = keep.shape
     ray_slot, sample = np.nonzero(valid[keep])  # row-major: sorted by ray, then by depth
     m = len(ray_slot)
     nb, mb = len(idx) + 1, _bucket(max(m, 1), 4096)  # fixed ray slots: one spare for padding
     out_pts = np.zeros((mb, 3), np.float32)
-    out_pts[:m] = unit[keep[ray_slot], sample]
+    rows, ts = keep[ray_slot], t[keep[ray_slot], sample]
+    out_pts[:m] = o_u[rows] + ts[:, None] * d_u[rows]  # the very float32 values binned above
     delta = np.zeros(mb, np.float32)
     delta[:m] = step_voxels
     ray = np.full(mb, nb - 1, np.int32)
