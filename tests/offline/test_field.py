@@ -12,7 +12,14 @@ from nerfhub.errors import InputError
 from nerfhub.offline.camera import look_at
 from nerfhub.offline.checkpoint import Checkpointer, TrainingDiverged
 from nerfhub.offline.dataset import SceneDataset, load_dataset
-from nerfhub.offline.field import RaySet, composite, pack_samples, train_field, visual_hull
+from nerfhub.offline.field import (
+    ActiveSet,
+    RaySet,
+    composite,
+    pack_samples,
+    train_field,
+    visual_hull,
+)
 from nerfhub.offline.space import SceneSpace
 from tests.offline.training_fixtures import small_config, small_scene
 
@@ -158,3 +165,63 @@ def test_binarized_phase_trains_after_the_continuous_ones(scene: SceneDataset) -
 def test_binary_alpha_must_be_an_opacity() -> None:
     with pytest.raises(InputError, match="binary_alpha"):
         replace(small_config().field, binary_alpha=1.0).validate()
+
+
+def test_the_active_set_holds_every_node_a_batch_interpolates(scene: SceneDataset) -> None:
+    cams, images, alphas = inputs(scene)
+    space, res = SceneSpace.box(), 24
+    rays = RaySet.build(space, cams, images)
+    occ = visual_hull(space, res, cams, alphas, dilate=1)
+    grid = np.zeros((res**3, 4), np.float32)
+    active = ActiveSet(grid, np.zeros_like(grid), np.zeros_like(grid), 0, occ)
+    assert 0 < len(active.slots) < res**3
+    rng = np.random.default_rng(1)
+    b = pack_samples(rays, rng.integers(0, len(rays), 512), occ, space, 0.05, rng)
+    m = int((b["delta"] > 0).sum())
+    x = np.clip(b["pts"][:m], 0.0, 1.0) * (res - 1)
+    i0 = np.clip(np.floor(x).astype(int), 0, res - 2)
+    lookup = np.asarray(active.act["lookup"])
+    for corner in np.ndindex(2, 2, 2):
+        c = i0 + np.array(corner)
+        node = (c[:, 0] * res + c[:, 1]) * res + c[:, 2]
+        assert (lookup[node] < len(active.slots)).all()  # a trained row, never the spare
+
+
+def test_sparse_steps_equal_dense_ones_on_the_active_rows(scene: SceneDataset) -> None:
+    """The sparse step's loss and gradient are the dense grid's, TV term included (its
+    pairs with no active end are constants), on the rows it trains."""
+    import jax
+    import jax.numpy as jnp
+
+    from nerfhub.offline.field import _trilinear
+
+    cams, _, alphas = inputs(scene)
+    space, res = SceneSpace.box(), 16
+    occ = visual_hull(space, res, cams, alphas, dilate=0)
+    rng = np.random.default_rng(2)
+    grid = rng.normal(size=(res**3, 4)).astype(np.float32)
+    active = ActiveSet(grid, np.zeros_like(grid), np.zeros_like(grid), 0, occ)
+    vals, _ = active.device_state()
+    pts = jnp.asarray(rng.random((300, 3)).astype(np.float32))
+    cells = np.clip(np.rint(np.asarray(pts) * (res - 1)).astype(int), 0, res - 1)
+    pts = pts[occ[cells[:, 0], cells[:, 1], cells[:, 2]]]  # samples in occupied cells only
+    tv_w = 0.3
+
+    def dense(g: jax.Array) -> jax.Array:
+        d = g[:, 0].reshape(res, res, res)
+        tv = sum(jnp.sum(jnp.diff(d, axis=a) ** 2) for a in range(3)) / ((res - 1) * res * res)
+        return jnp.sum(_trilinear(g, pts, res) ** 2) + tv_w * tv
+
+    def sparse(v: jax.Array) -> jax.Array:
+        act = active.act
+        d = jnp.concatenate([v[:, 0], act["fixed"]])
+        tv = jnp.sum((d[act["tv_a"]] - d[act["tv_b"]]) ** 2) / ((res - 1) * res * res)
+        return jnp.sum(_trilinear(v, pts, res, act["lookup"]) ** 2) + tv_w * tv
+
+    g_dense = np.asarray(jax.grad(dense)(jnp.asarray(grid)))
+    g_sparse = np.asarray(jax.grad(sparse)(vals))
+    k = len(active.slots)
+    np.testing.assert_allclose(g_sparse[:k], g_dense[active.slots], rtol=1e-4, atol=1e-6)
+    assert not np.any(g_sparse[k:])
+    outside = np.setdiff1d(np.arange(res**3), active.slots)
+    assert not np.any(g_dense[outside][:, 1:])  # colour: only the samples reach it
