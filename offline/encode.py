@@ -286,7 +286,8 @@ def decode_png(data: bytes) -> U8:
     return pixels
 
 
-def _at_bits(atlas: FeatureAtlas, bd: int) -> FeatureAtlas:
+def at_bits(atlas: FeatureAtlas, bd: int) -> FeatureAtlas:
+    """The atlas truncated to its top ``bd`` bits (itself at 8)."""
     return atlas if _int_knob("bd", bd) == 8 else truncate_bits(atlas, bd)
 
 
@@ -294,7 +295,7 @@ def encode_textures(
     atlas: FeatureAtlas, bd: int, cf: int, cs: int, level: int
 ) -> tuple[bytes, bytes]:
     """(feat0.png, feat1.png) of the atlas truncated to ``bd`` bits (paper §3.1.2)."""
-    a = _at_bits(atlas, bd)
+    a = at_bits(atlas, bd)
     return encode_png(a.feat0, cf, cs, level), encode_png(a.feat1, cf, cs, level)
 
 
@@ -439,5 +440,5 @@ def decoded_representation(rep: Representation, knobs: Knobs) -> Representation:
     truncating an already truncated atlas changes nothing."""
     check_width(knobs, rep.widths)
     return dataclasses.replace(
-        rep, mesh=quantized_mesh(rep.mesh, knobs.qp, knobs.qt), atlas=_at_bits(rep.atlas, knobs.bd)
+        rep, mesh=quantized_mesh(rep.mesh, knobs.qp, knobs.qt), atlas=at_bits(rep.atlas, knobs.bd)
     )

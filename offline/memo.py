@@ -16,16 +16,19 @@ from __future__ import annotations
 
 import hashlib
 import json
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any, TypeVar
 
 from nerfhub.errors import InputError
+from nerfhub.offline.atlas import FeatureAtlas
 from nerfhub.offline.encode import (
     Knobs,
+    at_bits,
     encode_geometry,
     encode_mlp,
-    encode_textures,
+    encode_png,
     layout_atlas,
     variant_mlp,
 )
@@ -72,6 +75,13 @@ class Memo:
         self._cache.set(key, value, retry=True)
         return value
 
+    def has(self, key: str) -> bool:
+        return self._cache.get(key, default=None, retry=True) is not None
+
+    def put(self, key: str, value: object) -> None:
+        self.misses += 1
+        self._cache.set(key, value, retry=True)
+
     def close(self) -> None:
         self._cache.close()
 
@@ -98,6 +108,7 @@ class VariantCosts:
         self._mlp: dict[tuple[int, int], int] = {}
         self.quality_computed = 0
         self._implicit: bool | None = None
+        self._atlases: dict[tuple[int, int], FeatureAtlas] = {}
 
     @property
     def implicit_supported(self) -> bool:
@@ -110,15 +121,52 @@ class VariantCosts:
                 self._implicit = False
         return self._implicit
 
+    def _texture_key(self, bd: int, cf: int, cs: int, level: int, layout: int) -> str:
+        return f"{self.prefix}/tex/{bd}/{cf}/{cs}/{level}/{layout}"
+
+    def _atlas(self, layout: int, bd: int) -> FeatureAtlas:
+        """The atlas in ``layout``'s order truncated to ``bd`` bits, built once per process
+        (hashing the mesh to find Draco's order and truncating cost as much as a PNG)."""
+        key = (layout, bd)
+        if key not in self._atlases:
+            self._atlases[key] = at_bits(layout_atlas(self.rep, layout), bd)
+        return self._atlases[key]
+
+    def _encode_textures(self, bd: int, cf: int, cs: int, level: int, layout: int) -> int:
+        a = self._atlas(layout, bd)
+        return len(encode_png(a.feat0, cf, cs, level)) + len(encode_png(a.feat1, cf, cs, level))
+
     def texture_bytes(self, bd: int, cf: int, cs: int, level: int, layout: int = -1) -> int:
         """feat0 + feat1 bytes; ``layout`` -1: the trained atlas order, 0/1: Draco's
         sequential / edgebreaker order (implicit texel addressing, ``Knobs.layout``)."""
+        return self.memo.get_or(
+            self._texture_key(bd, cf, cs, level, layout),
+            lambda: self._encode_textures(bd, cf, cs, level, layout),
+        )
 
-        def compute() -> int:
-            f0, f1 = encode_textures(layout_atlas(self.rep, layout), bd, cf, cs, level)
-            return len(f0) + len(f1)
-
-        return self.memo.get_or(f"{self.prefix}/tex/{bd}/{cf}/{cs}/{level}/{layout}", compute)
+    def prefetch_textures(self, knobs: Sequence[Knobs], threads: int = 2) -> int:
+        """Encode the textures of ``knobs`` the memo does not hold yet, ``threads`` at a
+        time (libpng and zlib run without the GIL: in-process profiling on 2 cores left
+        one idle while it encoded, ~60 % of its time); returns how many were encoded.
+        The sizes are the ones ``texture_bytes`` would compute, one by one."""
+        todo = {}
+        for k in knobs:
+            args = (k.bd, k.cf, k.cs, k.png_cl, k.layout)
+            key = self._texture_key(*args)
+            if key not in todo and not self.memo.has(key):
+                todo[key] = args
+        if not todo:
+            return 0
+        for bd, _, _, _, layout in todo.values():
+            self._atlas(layout, bd)  # built here, not raced for in the threads
+        if threads <= 1 or len(todo) == 1:
+            sizes = [self._encode_textures(*a) for a in todo.values()]
+        else:
+            with ThreadPoolExecutor(max_workers=threads) as pool:
+                sizes = list(pool.map(lambda a: self._encode_textures(*a), todo.values()))
+        for key, size in zip(todo, sizes, strict=True):
+            self.memo.put(key, size)
+        return len(todo)
 
     def geometry_bytes(self, qp: int, qt: int, level: int) -> int:
         return self.memo.get_or(

@@ -49,12 +49,29 @@ from nerfhub.offline.search import (
 MAX_VARIANTS = 60
 
 
+#: from this many triangles the default runs the widths' searches in worker processes
+#: (one per width up to the CPU count), below it in this process: a small model's search
+#: takes seconds and a worker's start (imports, the model, the references) costs more than
+#: it saves — on 2 cores the CI-sized test scene built in 43.0 / 50.1 s in-process against
+#: 52.0 / 63.3 s with 2 workers (docs/deploy-dask.md) — while lego (110k triangles)
+#: profiled in 357 s with 2 workers and 909 s in this process (issue 7 notes)
+PROCESSES_FROM_TRIANGLES = 40_000
+
+
+def auto_workers(n_widths: int, n_triangles: int) -> int:
+    """The default number of profiling processes (``ProfileConfig.workers`` 0)."""
+    if n_triangles < PROCESSES_FROM_TRIANGLES:
+        return 1
+    return max(1, min(n_widths, multiprocessing.cpu_count()))
+
+
 @dataclass(frozen=True)
 class ProfileConfig:
     search: SearchConfig = field(default_factory=SearchConfig)
     #: training views sampled for quality (paper §3.3.2: 10 suffice)
     views: int = DEFAULT_VIEWS
-    #: local worker processes; 0 = one per width, at most the CPU count; 1 = in this
+    #: local worker processes; 0 = ``auto_workers`` (one per width, at most the CPU count,
+    #: for models of ``PROCESSES_FROM_TRIANGLES`` or more; else this process); 1 = in this
     #: process (ignored when the jobs run on a given Dask cluster)
     workers: int = 0
     #: compute the exhaustive front of every width too
@@ -340,7 +357,13 @@ def _profile(
         f"the reference"
     )
 
-    n_workers = config.workers or min(len(widths), multiprocessing.cpu_count())
+    n_workers = config.workers or auto_workers(len(widths), model.mesh.n_faces)
+    if jobs is None:
+        log(
+            f"profiling {len(widths)} widths "
+            + ("in this process" if n_workers <= 1 else f"in {n_workers} worker processes")
+            + f" ({model.mesh.n_faces:,} triangles)"
+        )
     tasks: list[tuple[Any, ...]] = [
         ("search", w, float(baseline.size_bytes), config.search) for w in reversed(widths)
     ]

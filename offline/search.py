@@ -99,8 +99,10 @@ def evaluate_batch(
     each mesh is rasterized once per batch (``QualityEvaluator`` caches pass 1)."""
     out = np.zeros((len(rows), 2))
     qi, ti = KNOB_ORDER.index("qp"), KNOB_ORDER.index("qt")
+    knobs = [row_knobs(width, r) for r in rows]
+    costs.prefetch_textures([k for k in knobs if costs.implicit_supported or not k.implicit])
     for i in np.lexsort((rows[:, ti], rows[:, qi])):
-        k = row_knobs(width, rows[i])
+        k = knobs[i]
         if k.implicit and not costs.implicit_supported:
             out[i] = UNAVAILABLE  # qt 0 needs one texel per triangle: never chosen
             continue

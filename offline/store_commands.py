@@ -23,10 +23,9 @@ def _profile_config(args: argparse.Namespace, seed: int) -> ProfileConfig:
     if args.workers < 0:
         raise InputError(f"--workers must be >= 0, got {args.workers}")
     search = SearchConfig(pop_size=args.population, max_generations=args.generations, seed=seed)
-    workers = args.workers
-    if workers == 0 and args.scheduler is None and _in_process_default():
-        workers = 1  # as the training jobs (``_jobs``): this process on 1-2 CPUs
-    return ProfileConfig(search=search, views=args.views, workers=workers, exact=args.exact)
+    # workers 0: profiling picks by the model's size (profile.auto_workers): on 1-2 CPUs a
+    # default-preset model's widths still profile in 2 processes, unlike the training jobs
+    return ProfileConfig(search=search, views=args.views, workers=args.workers, exact=args.exact)
 
 
 def _in_process_default() -> bool:

@@ -270,3 +270,25 @@ def test_cli_render_of_an_unknown_variant_exits_2(
     assert code == 2
     assert "no variant" in capsys.readouterr().err
     assert not (tmp_path / "r").exists()
+
+
+def test_prefetched_texture_sizes_are_the_one_by_one_ones(
+    model: Representation, tmp_path: Path
+) -> None:
+    from nerfhub.offline.memo import Memo, VariantCosts
+    from nerfhub.offline.search import KNOB_ORDER, KNOB_VALUES, row_knobs
+
+    rng = np.random.default_rng(5)
+    rows = np.stack([rng.integers(0, len(KNOB_VALUES[k]), 12) for k in KNOB_ORDER], axis=1)
+    knobs = [row_knobs(16, r) for r in rows]
+    fast = VariantCosts(model, Memo(tmp_path / "a"))
+    slow = VariantCosts(model, Memo(tmp_path / "b"))
+    implicit = [k for k in knobs if k.implicit][:2] if fast.implicit_supported else []
+    knobs = [k for k in knobs if not k.implicit] + implicit
+    assert fast.prefetch_textures(knobs + knobs[:3]) == len(
+        {(k.bd, k.cf, k.cs, k.png_cl, k.layout) for k in knobs}
+    )
+    assert fast.prefetch_textures(knobs) == 0  # all in the memo now
+    for k in knobs:
+        args = (k.bd, k.cf, k.cs, k.png_cl, k.layout)
+        assert fast.texture_bytes(*args) == slow.texture_bytes(*args)
