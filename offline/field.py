@@ -256,13 +256,17 @@ def _make_step(res: int, shift: float, tv_weight: float, hard: float = 0.0) -> C
 
     def tv(vals: Any, act: dict[str, Any]) -> Any:
         """Σ of squared neighbour differences of the raw density over every pair with an
-        active end (the inactive end's value is a constant), normalised as the dense mean."""
+        active end (the inactive end's value is a constant), normalised as the dense mean;
+        every pair of the grid when the set is the whole grid (``act`` has no ``tv_a``)."""
+        if "tv_a" not in act:
+            d = vals[:, 0].reshape(res, res, res)
+            return sum(jnp.sum(jnp.diff(d, axis=a) ** 2) for a in range(3)) / tv_norm
         d = jnp.concatenate([vals[:, 0], act["fixed"]])
         return jnp.sum((d[act["tv_a"]] - d[act["tv_b"]]) ** 2) / tv_norm
 
     def loss_fn(vals: Any, batch: dict[str, Any], act: dict[str, Any]) -> Any:
         n_rays = batch["target"].shape[0]
-        soft, binary = render(vals, act["lookup"], batch, n_rays)
+        soft, binary = render(vals, act.get("lookup"), batch, n_rays)
 
         def mse_of(rgb: Any) -> Any:
             err = ((rgb - batch["target"]) ** 2).mean(-1) * batch["ray_mask"]
@@ -289,6 +293,13 @@ def _make_step(res: int, shift: float, tv_weight: float, hard: float = 0.0) -> C
     return step
 
 
+#: from this fraction of active nodes the whole grid is trained (dense Adam, dense TV): the
+#: sparse form's indirections (a row lookup per corner, index pairs for TV) then cost more
+#: than the nodes they skip — fern, a forward-facing scene filling its NDC box, keeps ~90 %
+#: active, lego ~12 % (issue 7 notes)
+DENSE_FROM = 0.5
+
+
 class ActiveSet:
     """The nodes one stretch of training can touch, and the host's dense copy of the grid.
 
@@ -298,7 +309,9 @@ class ActiveSet:
     one end in it). Between two occupancy refreshes the step trains those rows only
     (``_make_step``); ``sync`` writes them back into the dense grid and Adam moments, which
     are what checkpoints hold. Row counts are padded to ``_bucket`` sizes (few jit shapes);
-    the last row is a spare that every node outside the set maps to.
+    the last row is a spare that every node outside the set maps to. When the set covers
+    ``DENSE_FROM`` of the grid or more, it is the whole grid, in node order, with no
+    lookup (``act`` empty): plain dense training.
     """
 
     def __init__(
@@ -316,6 +329,11 @@ class ActiveSet:
         res = occ.shape[0]
         active = maximum_filter(occ, size=3)
         flat = active.reshape(-1)
+        if flat.mean() >= DENSE_FROM:  # the whole grid, trained densely (class docstring)
+            self.slots = np.arange(res**3)
+            self.size = res**3
+            self.act = {}
+            return
         self.slots = np.flatnonzero(flat)
         k = len(self.slots)
         size = _bucket(k + 1, 4096)

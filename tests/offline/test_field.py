@@ -225,3 +225,33 @@ def test_sparse_steps_equal_dense_ones_on_the_active_rows(scene: SceneDataset) -
     assert not np.any(g_sparse[k:])
     outside = np.setdiff1d(np.arange(res**3), active.slots)
     assert not np.any(g_dense[outside][:, 1:])  # colour: only the samples reach it
+
+
+def test_a_mostly_active_grid_trains_densely_and_as_the_sparse_form_would(
+    scene: SceneDataset, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from nerfhub.offline import field
+
+    cams, images, _ = inputs(scene)
+    space, res = SceneSpace.box(), 12
+    rays = RaySet.build(space, cams, images)
+    occ = np.ones((res, res, res), bool)  # a forward-facing scene's box: all of it
+    rng = np.random.default_rng(4)
+    grid = rng.normal(size=(res**3, 4)).astype(np.float32)
+    b = pack_samples(rays, rng.integers(0, len(rays), 256), occ, space, 0.1, rng)
+    step = field._make_step(res, -2.0, 0.5)
+
+    def one_step() -> tuple[np.ndarray, bool]:
+        active = ActiveSet(grid.copy(), np.zeros_like(grid), np.zeros_like(grid), 0, occ)
+        vals, opt = active.device_state()
+        vals, opt, _ = step(vals, opt, b, active.act, np.float32(0.1))
+        active.sync(vals, opt)
+        return active.grid, not active.act
+
+    dense, was_dense = one_step()
+    assert was_dense
+    monkeypatch.setattr(field, "DENSE_FROM", 1.1)  # force the sparse form
+    sparse, was_dense = one_step()
+    assert not was_dense
+    np.testing.assert_allclose(dense, sparse, rtol=1e-5, atol=1e-6)
+    assert not np.allclose(dense, grid)  # the step moved the grid
