@@ -1,6 +1,6 @@
 # The two commands of the README's quick start are `make demo` and `make test`; each sets
 # up what it needs by itself (scripts/setup.sh is idempotent and quick when nothing changed).
-.PHONY: setup demo test lint typecheck unit bench bench-all bench-renderer bench-training bench-profile bench-negotiation bench-server bench-e2e clean
+.PHONY: setup demo test lint typecheck unit bench bench-all bench-renderer bench-training bench-field bench-profile bench-negotiation bench-server bench-e2e clean
 
 VENV := .venv/bin
 
@@ -32,6 +32,9 @@ bench-renderer: setup
 bench-training: setup
 	$(VENV)/python benchmarks/bench_training.py
 
+bench-field: setup
+	$(VENV)/python benchmarks/bench_field.py
+
 bench-profile: setup
 	$(VENV)/python benchmarks/bench_profile.py --runs benchmarks/runs
 
@@ -43,7 +46,7 @@ bench-server: setup
 	$(VENV)/python benchmarks/bench_server.py
 
 # The end-to-end evaluation (issue 7) serves stores built by `nerfhub build` at the default
-# preset into benchmarks/stores/ (once; about 20 min each on 2 cores, resumed if
+# preset into benchmarks/stores/ (once; lego ~25 min, fern ~45 min on 2 cores, resumed if
 # interrupted) and the built-in scene (the demo's build, a few minutes), then drives
 # Chromium: docs/results/e2e.md.
 SHARED := ../shared/data
@@ -70,7 +73,7 @@ bench-e2e: setup $(STORES)/lego/catalogs/lego.json $(STORES)/fern/catalogs/fern.
 # `make bench-all` runs every benchmark (several hours on 2 cores)
 bench: bench-e2e
 
-bench-all: bench-renderer bench-training bench-profile bench-negotiation bench-server bench-e2e
+bench-all: bench-renderer bench-training bench-field bench-profile bench-negotiation bench-server bench-e2e
 
 clean:
 	rm -rf .venv client/node_modules .pytest_cache .mypy_cache .ruff_cache

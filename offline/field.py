@@ -298,6 +298,10 @@ def _make_step(res: int, shift: float, tv_weight: float, hard: float = 0.0) -> C
 #: than the nodes they skip — fern, a forward-facing scene filling its NDC box, keeps ~90 %
 #: active, lego ~12 % (issue 7 notes)
 DENSE_FROM = 0.5
+#: grids of fewer nodes always train densely: their dense step is cheap, while each refresh
+#: of a sparse set may change its padded sizes and recompile the step (the tiny preset's
+#: 64³ field took 39 s sparse against ~20 s dense, most of it compiling)
+DENSE_BELOW_NODES = 100**3
 
 
 class ActiveSet:
@@ -311,7 +315,8 @@ class ActiveSet:
     are what checkpoints hold. Row counts are padded to ``_bucket`` sizes (few jit shapes);
     the last row is a spare that every node outside the set maps to. When the set covers
     ``DENSE_FROM`` of the grid or more, it is the whole grid, in node order, with no
-    lookup (``act`` empty): plain dense training.
+    lookup (``act`` empty): plain dense training; so is a grid of fewer than
+    ``DENSE_BELOW_NODES`` nodes.
     """
 
     def __init__(
@@ -329,7 +334,7 @@ class ActiveSet:
         res = occ.shape[0]
         active = maximum_filter(occ, size=3)
         flat = active.reshape(-1)
-        if flat.mean() >= DENSE_FROM:  # the whole grid, trained densely (class docstring)
+        if flat.mean() >= DENSE_FROM or res**3 < DENSE_BELOW_NODES:  # the whole grid, densely
             self.slots = np.arange(res**3)
             self.size = res**3
             self.act = {}

@@ -167,6 +167,15 @@ def test_binary_alpha_must_be_an_opacity() -> None:
         replace(small_config().field, binary_alpha=1.0).validate()
 
 
+@pytest.fixture
+def sparse_small_grids(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The tests' small grids in the sparse form (the build trains them densely)."""
+    from nerfhub.offline import field
+
+    monkeypatch.setattr(field, "DENSE_BELOW_NODES", 0)
+
+
+@pytest.mark.usefixtures("sparse_small_grids")
 def test_the_active_set_holds_every_node_a_batch_interpolates(scene: SceneDataset) -> None:
     cams, images, alphas = inputs(scene)
     space, res = SceneSpace.box(), 24
@@ -187,6 +196,7 @@ def test_the_active_set_holds_every_node_a_batch_interpolates(scene: SceneDatase
         assert (lookup[node] < len(active.slots)).all()  # a trained row, never the spare
 
 
+@pytest.mark.usefixtures("sparse_small_grids")
 def test_sparse_steps_equal_dense_ones_on_the_active_rows(scene: SceneDataset) -> None:
     """The sparse step's loss and gradient are the dense grid's, TV term included (its
     pairs with no active end are constants), on the rows it trains."""
@@ -251,6 +261,7 @@ def test_a_mostly_active_grid_trains_densely_and_as_the_sparse_form_would(
     dense, was_dense = one_step()
     assert was_dense
     monkeypatch.setattr(field, "DENSE_FROM", 1.1)  # force the sparse form
+    monkeypatch.setattr(field, "DENSE_BELOW_NODES", 0)
     sparse, was_dense = one_step()
     assert not was_dense
     np.testing.assert_allclose(dense, sparse, rtol=1e-5, atol=1e-6)
