@@ -283,10 +283,9 @@ def build_parser() -> argparse.ArgumentParser:
             default=0,
             metavar="N",
             help="local worker processes for the independent jobs (a Dask LocalCluster; "
-            "default: one per CPU, at most 16, and on 1-2 CPUs this process alone for "
-            "training, where the cluster measured slower, while profiling a model of 40,000+ "
-            "triangles still uses one process per width up to the CPU count; 1 = everything "
-            "in this process)",
+            "default: one per CPU, at most 16, and on 1-2 CPUs this process alone, where the "
+            "cluster measured slower for training and for profiling; 1 = everything in this "
+            "process)",
         )
         p.add_argument(
             "--scheduler",

@@ -5,7 +5,8 @@ actually changes it, and kept on disk so that an interrupted profile resumes (pa
 - geometry bytes on ``(QP, QT, Draco-CL)``;
 - MLP bytes on ``(width, BD ≤ D ? BD : 8)`` (the fine-tuned copy, else the sliced master);
 - quality on ``(width, BD, QP, QT)`` only: PNG is lossless and Draco's level does not change
-  the decoded mesh (``tests/offline/test_encode.py`` proves both).
+  the decoded mesh (``tests/offline/test_encode.py`` proves both); its SSIMs only once asked
+  for (the variants a profile keeps), the PSNRs the search ranks by for every configuration.
 
 The memo is a diskcache ``Cache`` (SQLite, safe across the parallel width workers), keyed
 by strings; its folder is named after the representation's fingerprint, so a retrained
@@ -73,6 +74,13 @@ class Memo:
         self.misses += 1
         value = compute()
         self._cache.set(key, value, retry=True)
+        return value
+
+    def get(self, key: str) -> Any:
+        """The value under ``key``, or None."""
+        value = self._cache.get(key, default=None, retry=True)
+        if value is not None:
+            self.hits += 1
         return value
 
     def has(self, key: str) -> bool:
@@ -189,18 +197,23 @@ class VariantCosts:
             + self.mlp_bytes(k.width, k.bd)
         )
 
-    def quality(self, width: int, bd: int, qp: int, qt: int) -> QualityScore:
-        """The variant's quality; only ``(width, BD, QP, QT)`` matter (module docstring)."""
+    def quality(
+        self, width: int, bd: int, qp: int, qt: int, *, with_ssim: bool = False
+    ) -> QualityScore:
+        """The variant's quality; only ``(width, BD, QP, QT)`` matter (module docstring).
 
-        def compute() -> dict[str, Any]:
+        Without ``with_ssim`` the SSIMs may be None (an entry computed for the search);
+        with it an entry that lacks them is scored again in full and replaced."""
+        key = f"{self.prefix}/q/{width}/{bd}/{qp}/{qt}"
+        value = self.memo.get(key)
+        if value is None or (with_ssim and value.get("ssim") is None):
             if self.quality_evaluator is None:
                 raise RuntimeError("this VariantCosts has no quality evaluator")
             self.quality_computed += 1
-            return self.quality_evaluator.score(width, bd, (qp, qt)).to_json()
-
-        return QualityScore.from_json(
-            self.memo.get_or(f"{self.prefix}/q/{width}/{bd}/{qp}/{qt}", compute)
-        )
+            score = self.quality_evaluator.score(width, bd, (qp, qt), with_ssim=with_ssim)
+            value = score.to_json()
+            self.memo.put(key, value)
+        return QualityScore.from_json(value)
 
 
 def memo_folder(profile_dir: Path, model_fp: str, views: list[int]) -> Path:

@@ -49,20 +49,22 @@ from nerfhub.offline.search import (
 MAX_VARIANTS = 60
 
 
-#: from this many triangles the default runs the widths' searches in worker processes
-#: (one per width up to the CPU count), below it in this process: a small model's search
-#: takes seconds and a worker's start (imports, the model, the references) costs more than
-#: it saves — on 2 cores the CI-sized test scene built in 43.0 / 50.1 s in-process against
-#: 52.0 / 63.3 s with 2 workers (docs/deploy-dask.md) — while lego (110k triangles)
-#: profiled in 357 s with 2 workers and 909 s in this process (issue 7 notes)
-PROCESSES_FROM_TRIANGLES = 40_000
+#: up to this many CPUs the default profiles every width in this process: its texture
+#: encodes already run two at a time in threads and the search scores PSNR only, so two
+#: worker processes only contend for the same two cores — side by side on 2 shared cores
+#: (2026-12-17, ``ProfileConfig(workers=W)``): lego (110k triangles, 6 generations) 476 s
+#: in-process against 591 s with 2 workers, the built-in scene (20 generations) 123 s
+#: against 161 s; the CI-sized test scene built in 43.0 / 50.1 s against 52.0 / 63.3 s
+IN_PROCESS_UP_TO_CPUS = 2
 
 
-def auto_workers(n_widths: int, n_triangles: int) -> int:
-    """The default number of profiling processes (``ProfileConfig.workers`` 0)."""
-    if n_triangles < PROCESSES_FROM_TRIANGLES:
+def auto_workers(n_widths: int, cpus: int | None = None) -> int:
+    """The default number of profiling processes (``ProfileConfig.workers`` 0): one per
+    width up to the CPU count, or this process on a machine of ``IN_PROCESS_UP_TO_CPUS``."""
+    cpus = multiprocessing.cpu_count() if cpus is None else cpus
+    if cpus <= IN_PROCESS_UP_TO_CPUS:
         return 1
-    return max(1, min(n_widths, multiprocessing.cpu_count()))
+    return max(1, min(n_widths, cpus))
 
 
 @dataclass(frozen=True)
@@ -70,9 +72,9 @@ class ProfileConfig:
     search: SearchConfig = field(default_factory=SearchConfig)
     #: training views sampled for quality (paper §3.3.2: 10 suffice)
     views: int = DEFAULT_VIEWS
-    #: local worker processes; 0 = ``auto_workers`` (one per width, at most the CPU count,
-    #: for models of ``PROCESSES_FROM_TRIANGLES`` or more; else this process); 1 = in this
-    #: process (ignored when the jobs run on a given Dask cluster)
+    #: local worker processes; 0 = ``auto_workers`` (one per width, at most the CPU count;
+    #: this process on 1-2 CPUs); 1 = in this process (ignored when the jobs run on a given
+    #: Dask cluster)
     workers: int = 0
     #: compute the exhaustive front of every width too
     exact: bool = False
@@ -238,7 +240,7 @@ def _job(task: tuple[Any, ...]) -> Any:
         _report(("exact-part", 1))
         return None
     if kind == "search":
-        width, ref_size, config = task[1:]
+        width, ref_size, config, max_variants = task[1:]
         res = search_width(
             width,
             _CTX.costs,
@@ -246,11 +248,14 @@ def _job(task: tuple[Any, ...]) -> Any:
             config,
             on_generation=lambda ind: _report(("gen", width, ind.generation)),
         )
+        points = _points(res.seen)
+        for i in _stored(points, max_variants)[1]:  # the kept variants' SSIMs, here in the worker
+            k = points[i].knobs
+            points[i] = Point(
+                k, points[i].size_bytes, _CTX.costs.quality(width, k.bd, k.qp, k.qt, with_ssim=True)
+            )
         return {
-            "evaluated": [
-                Point(k, s, q).to_json()
-                for k, s, q in zip(res.seen.knobs, res.seen.sizes, res.seen.scores, strict=True)
-            ],
+            "evaluated": [p.to_json() for p in points],
             "history": [h.to_json() for h in res.history],
             "seconds": res.seconds,
         }
@@ -268,6 +273,17 @@ def _job(task: tuple[Any, ...]) -> Any:
 
 def _points(seen: Evaluated) -> list[Point]:
     return [Point(k, s, q) for k, s, q in zip(seen.knobs, seen.sizes, seen.scores, strict=True)]
+
+
+def _stored(points: Sequence[Point], max_variants: int) -> tuple[list[int], list[int]]:
+    """Indices into ``points`` of their Pareto front and of the front's thinned subset the
+    store keeps (``max_variants`` at most)."""
+    from nerfhub.offline.pareto import front_indices
+
+    pts = np.array([[p.size_bytes, p.score.psnr_db] for p in points], np.float64)
+    front = [int(i) for i in front_indices(pts)]
+    keep = thin_front(pts[front], max_variants)
+    return front, [front[int(i)] for i in keep]
 
 
 # -- the whole scene ------------------------------------------------------------------------
@@ -351,13 +367,13 @@ def _profile(
     else:  # no baseline trained: the model's narrowest width with the baseline encoding
         bc = ctx.costs
         bk = baseline_knobs(widths[0])
-    baseline = Point(bk, bc.size(bk), bc.quality(bk.width, bk.bd, bk.qp, bk.qt))
+    baseline = Point(bk, bc.size(bk), bc.quality(bk.width, bk.bd, bk.qp, bk.qt, with_ssim=True))
     log(
         f"baseline: {baseline.size_bytes / 1e6:.2f} MB, {baseline.score.psnr_db:.2f} dB vs "
         f"the reference"
     )
 
-    n_workers = config.workers or auto_workers(len(widths), model.mesh.n_faces)
+    n_workers = config.workers or auto_workers(len(widths))
     if jobs is None:
         log(
             f"profiling {len(widths)} widths "
@@ -365,7 +381,8 @@ def _profile(
             + f" ({model.mesh.n_faces:,} triangles)"
         )
     tasks: list[tuple[Any, ...]] = [
-        ("search", w, float(baseline.size_bytes), config.search) for w in reversed(widths)
+        ("search", w, float(baseline.size_bytes), config.search, config.max_variants)
+        for w in reversed(widths)
     ]
     exact_tasks: list[tuple[Any, ...]] = []
     if config.exact:
@@ -389,11 +406,9 @@ def _profile(
         r = results[w]
         evaluated = [Point.from_json(p) for p in r["evaluated"]]
         pts = np.array([[p.size_bytes, p.score.psnr_db] for p in evaluated], np.float64)
-        from nerfhub.offline.pareto import front_indices, hypervolume
+        from nerfhub.offline.pareto import hypervolume
 
-        front = [int(i) for i in front_indices(pts)]
-        keep = thin_front(pts[front], config.max_variants)
-        stored = [front[int(i)] for i in keep]
+        front, stored = _stored(evaluated, config.max_variants)
         hv = hypervolume(pts[front], baseline.size_bytes)
         exact = None
         if w in exact_results:

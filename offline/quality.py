@@ -19,6 +19,7 @@ from collections import OrderedDict
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -40,10 +41,14 @@ DEFAULT_VIEWS = 10
 
 @dataclass(frozen=True)
 class QualityScore:
-    """A variant's quality: vs the reference render, and vs ground truth when known."""
+    """A variant's quality: vs the reference render, and vs ground truth when known.
+
+    ``ssim`` is None when only the PSNRs were computed (``QualityEvaluator.score`` with
+    ``with_ssim=False``: the search ranks by PSNR alone, SSIM is filled in for the variants
+    that are kept)."""
 
     psnr_db: float
-    ssim: float
+    ssim: float | None
     psnr_gt_db: float | None = None
     ssim_gt: float | None = None
 
@@ -63,7 +68,7 @@ class QualityScore:
 
         return cls(
             float(obj["psnr_db"] or 0.0),
-            float(obj["ssim"] or 0.0),
+            opt("ssim"),
             opt("psnr_gt_db"),
             opt("ssim_gt"),
         )
@@ -223,13 +228,28 @@ class QualityEvaluator:
             out.append(rgb.reshape(cam.height, cam.width, 3))
         return out
 
-    def score(self, width: int, bits: int, geometry: tuple[int, int] | None) -> QualityScore:
-        """Mean PSNR/SSIM over the views vs the references (and vs ground truth)."""
+    def score(
+        self,
+        width: int,
+        bits: int,
+        geometry: tuple[int, int] | None,
+        *,
+        with_ssim: bool = True,
+    ) -> QualityScore:
+        """Mean PSNR/SSIM over the views vs the references (and vs ground truth).
+
+        ``with_ssim=False`` leaves both SSIMs None: SSIM's five Gaussian-filtered maps per
+        image pair were two thirds of profiling's time (the built-in scene, 8 generations:
+        109 of 162 s of quality), and NSGA-II ranks by PSNR only (paper §3.3.2)."""
         imgs = self.images(width, bits, geometry)
-        p = float(np.mean([psnr(a, b) for a, b in zip(imgs, self.references, strict=True)]))
-        s = float(np.mean([ssim(a, b) for a, b in zip(imgs, self.references, strict=True)]))
+
+        def mean(metric: Any, refs: Sequence[F32]) -> float:
+            return float(np.mean([metric(a, b) for a, b in zip(imgs, refs, strict=True)]))
+
+        p = mean(psnr, self.references)
+        s = mean(ssim, self.references) if with_ssim else None
         if self.ground_truth is None:
             return QualityScore(p, s)
-        pg = float(np.mean([psnr(a, b) for a, b in zip(imgs, self.ground_truth, strict=True)]))
-        sg = float(np.mean([ssim(a, b) for a, b in zip(imgs, self.ground_truth, strict=True)]))
+        pg = mean(psnr, self.ground_truth)
+        sg = mean(ssim, self.ground_truth) if with_ssim else None
         return QualityScore(p, s, pg, sg)

@@ -23,8 +23,7 @@ def _profile_config(args: argparse.Namespace, seed: int) -> ProfileConfig:
     if args.workers < 0:
         raise InputError(f"--workers must be >= 0, got {args.workers}")
     search = SearchConfig(pop_size=args.population, max_generations=args.generations, seed=seed)
-    # workers 0: profiling picks by the model's size (profile.auto_workers): on 1-2 CPUs a
-    # default-preset model's widths still profile in 2 processes, unlike the training jobs
+    # workers 0: profiling picks by the CPU count (profile.auto_workers: in-process on 1-2)
     return ProfileConfig(search=search, views=args.views, workers=args.workers, exact=args.exact)
 
 

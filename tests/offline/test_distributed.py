@@ -125,13 +125,14 @@ def test_smf_only_runs_the_named_jobs() -> None:
         finetune_smf(pixels, feats, scene.mlp, (8, 16), alpha, cfg, only=[(32, 1)])
 
 
-def test_profiling_uses_processes_only_for_models_worth_it(
+def test_profiling_uses_processes_only_where_cores_are_left_over(
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:
     from nerfhub.offline import profile
 
-    monkeypatch.setattr(profile.multiprocessing, "cpu_count", lambda: 2)
-    assert profile.auto_workers(4, profile.PROCESSES_FROM_TRIANGLES - 1) == 1
-    assert profile.auto_workers(4, 110_000) == 2  # lego on 2 cores: a process per core
-    monkeypatch.setattr(profile.multiprocessing, "cpu_count", lambda: 16)
-    assert profile.auto_workers(4, 110_000) == 4  # one per width at most
+    assert profile.auto_workers(4, cpus=1) == 1
+    assert profile.auto_workers(4, cpus=2) == 1  # the threads already fill both cores
+    assert profile.auto_workers(4, cpus=3) == 3
+    assert profile.auto_workers(4, cpus=16) == 4  # one per width at most
+    monkeypatch.setattr(profile.multiprocessing, "cpu_count", lambda: 8)
+    assert profile.auto_workers(2) == 2

@@ -16,6 +16,7 @@ from nerfhub.cache.store import BlobStore
 from nerfhub.cli import main
 from nerfhub.offline.build import profile_stored, scene_work
 from nerfhub.offline.encode import Knobs, decode_geometry, decode_mlp, decode_png
+from nerfhub.offline.memo import Memo, VariantCosts
 from nerfhub.offline.pareto import dominated_pairs
 from nerfhub.offline.profile import ProfileConfig, profile_scene
 from nerfhub.offline.quality import QualityEvaluator, reference_images, sample_views
@@ -117,7 +118,9 @@ def test_catalog_lists_only_pareto_variants_with_their_blobs(store: Path, publis
         assert [v["size_bytes"] for v in variants] == sorted(v["size_bytes"] for v in variants)
         for v in variants:
             assert v["size_bytes"] == sum(b["size"] for b in v["blobs"].values())
+            assert v["ssim"] is not None, v["id"]  # the search skips SSIM, the kept get it
     assert doc["baseline"]["id"] == "baseline"
+    assert doc["baseline"]["ssim"] is not None
     assert doc["baseline"]["knobs"]["bd"] == 8
     # the blobs decode to the variant's parts
     v = doc["variants"][str(doc["widths"][0])][0]
@@ -209,6 +212,22 @@ def test_parallel_width_workers_give_the_in_process_result(store: Path, tmp_path
         ]
 
 
+def test_ssim_is_scored_only_when_asked_for_and_then_kept(
+    model: Representation, tmp_path: Path
+) -> None:
+    cams = [f.camera for f in model.frames_of("train")][:2]
+    ev = QualityEvaluator(model, cams, reference_images(model, cams))
+    costs = VariantCosts(model, Memo(tmp_path / "memo"), ev)
+    w = model.widths[0]
+    full = ev.score(w, 3, (10, 12))
+    fast = costs.quality(w, 3, 10, 12)
+    assert fast.ssim is None
+    assert fast.psnr_db == full.psnr_db
+    assert costs.quality(w, 3, 10, 12, with_ssim=True) == full
+    assert costs.quality(w, 3, 10, 12) == full  # the full entry replaced the PSNR-only one
+    assert costs.quality_computed == 2
+
+
 def test_stored_variant_renders_what_profiling_measured(store: Path, published: dict) -> None:
     from nerfhub.offline.stored import load_variant
 
@@ -275,7 +294,6 @@ def test_cli_render_of_an_unknown_variant_exits_2(
 def test_prefetched_texture_sizes_are_the_one_by_one_ones(
     model: Representation, tmp_path: Path
 ) -> None:
-    from nerfhub.offline.memo import Memo, VariantCosts
     from nerfhub.offline.search import KNOB_ORDER, KNOB_VALUES, row_knobs
 
     rng = np.random.default_rng(5)
