@@ -37,6 +37,11 @@ class TrainConfig:
     forward_width: int | None = 252
     #: stage 1: the grid field that gives geometry
     field: FieldConfig = dc_field(default_factory=FieldConfig)
+    #: ``field.step_voxels`` for forward-facing scenes (None: ``field.step_voxels``). Their
+    #: rays cross the whole NDC depth, ~90 % of it occupied, so the field stage is sample-
+    #: bound; side by side on fern (150 + 400 steps, default preset, 2026-12-17): 0.5 voxel
+    #: 621 s, test PSNR 21.29 dB; 1 voxel 379 s, 21.37 dB (same training PSNR, 25.04 dB)
+    forward_step_voxels: float | None = 1.0
     #: iso level of marching cubes, as the opacity of one voxel of material
     surface_alpha: float = 0.5
     #: texels per triangle side in the atlas: 1 (one texel per triangle) or 2 (2×2 blocks,
@@ -60,6 +65,10 @@ class TrainConfig:
             raise InputError(f"texels_per_triangle must be 1 or 2, got {self.texels_per_triangle}")
         if not 1 <= self.supersample <= 4:
             raise InputError(f"supersample must be 1..4, got {self.supersample}")
+        if self.forward_step_voxels is not None and not 0 < self.forward_step_voxels <= 4:
+            raise InputError(
+                f"forward_step_voxels must be in (0, 4] or None, got {self.forward_step_voxels}"
+            )
         for name in ("synthetic_width", "forward_width"):
             v = getattr(self, name)
             if v is not None and v < 8:

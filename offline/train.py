@@ -39,7 +39,7 @@ from nerfhub.offline.atlas import FeatureAtlas
 from nerfhub.offline.checkpoint import Checkpointer
 from nerfhub.offline.dataset import SceneDataset, load_dataset
 from nerfhub.offline.distributed import Jobs, report
-from nerfhub.offline.field import FieldResult, train_field
+from nerfhub.offline.field import FieldConfig, FieldResult, train_field
 from nerfhub.offline.mesh import Mesh
 from nerfhub.offline.metrics import psnr, ssim
 from nerfhub.offline.mlp import MLPWeights, SlimmableMLP, weights_from_dict
@@ -87,6 +87,7 @@ def stage_fingerprints(data_dir: Path, config: TrainConfig) -> dict[str, Any]:
         "data": str(Path(data_dir).resolve()),
         "synthetic_width": config.synthetic_width,
         "forward_width": config.forward_width,
+        "forward_step_voxels": config.forward_step_voxels,
         "field": asdict(config.field),
     }
     surface = {
@@ -123,6 +124,13 @@ def sync_work(work: Path, fingerprints: dict[str, Any], log: Callable[[str], Non
     return stale
 
 
+def field_config(config: TrainConfig, scene_type: str) -> FieldConfig:
+    """The field stage's settings for a scene type (``TrainConfig.forward_step_voxels``)."""
+    if scene_type == "forward" and config.forward_step_voxels is not None:
+        return replace(config.field, step_voxels=config.forward_step_voxels)
+    return config.field
+
+
 def _stage_field(
     work: Path, space: SceneSpace, ds: SceneDataset, config: TrainConfig, progress: Progress
 ) -> FieldResult:
@@ -140,7 +148,7 @@ def _stage_field(
         space,
         [f.camera for f in train.frames],
         list(train.images),
-        config.field,
+        field_config(config, ds.scene_type),
         alphas=alphas,
         progress=lambda i, n, info: progress("field", i, n, info),
         checkpointer=Checkpointer(work, "field"),

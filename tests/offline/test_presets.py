@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import pytest
 
 from nerfhub.errors import InputError
@@ -20,6 +22,21 @@ def test_default_preset_uses_the_issue_resolutions() -> None:
     cfg = preset("default")
     assert (cfg.synthetic_width, cfg.forward_width) == (200, 252)
     assert preset("paper").synthetic_width == 800
+
+
+def test_forward_scenes_sample_their_field_a_voxel_apart() -> None:
+    from nerfhub.offline.train import field_config, stage_fingerprints
+
+    cfg = preset("default")
+    assert field_config(cfg, "forward").step_voxels == 1.0
+    assert field_config(cfg, "synthetic") == cfg.field
+    off = parse_override(cfg, "forward_step_voxels=none")
+    assert field_config(off, "forward") == cfg.field
+    # a changed spacing retrains the field (and so every later stage)
+    fp, fp_off = stage_fingerprints(Path("x"), cfg), stage_fingerprints(Path("x"), off)
+    assert fp["field"] != fp_off["field"]
+    with pytest.raises(InputError, match="forward_step_voxels"):
+        parse_override(cfg, "forward_step_voxels=0").validate()
 
 
 @pytest.mark.parametrize(
