@@ -33,7 +33,8 @@ bench-training: setup
 	$(VENV)/python benchmarks/bench_training.py
 
 bench-field: setup
-	$(VENV)/python benchmarks/bench_field.py
+	$(VENV)/python benchmarks/bench_field.py --scene lego --compare adam
+	$(VENV)/python benchmarks/bench_field.py --scene fern --compare spacing --coarse-steps 150 --fine-steps 400
 
 bench-profile: setup
 	$(VENV)/python benchmarks/bench_profile.py --runs benchmarks/runs

@@ -1,15 +1,21 @@
-"""Field training (stage 1), dense vs sparse Adam, side by side in one run (issue 7's hour).
+"""Field training (stage 1), side by side in one run (issue 7's hour).
 
-Run: ``.venv/bin/python benchmarks/bench_field.py [--scene lego] [--coarse-steps 200]
-[--fine-steps 300] [--out benchmarks/results/field.json]``. Trains the ``default`` preset's
-grid field on the scene's training views twice with the same seed and steps: once forced
-dense (every node trained every step, as before the active sets) and once forced sparse
-(``field.ActiveSet``: the nodes a sample can reach, lazy Adam), then prints and writes the
-wall time, the mean training PSNR of the last 50 steps and the active fraction. The build
-itself picks the form per occupancy refresh (``field.DENSE_FROM``).
+Run: ``.venv/bin/python benchmarks/bench_field.py [--scene lego] [--compare adam]
+[--coarse-steps 200] [--fine-steps 300] [--out benchmarks/results/field-adam-lego.json]``.
+Trains the ``default`` preset's grid field on the scene's training views with the same seed
+and steps, in each form of the comparison, then prints and writes the wall time, the mean
+training PSNR of the last 50 steps, the field's own PSNR on the test views (volume
+rendered, 0.5 voxel apart whatever the training spacing) and the active fraction.
 
-Measured (2026-12-17, 2 shared cores, lego, 200 + 300 steps, the then-new code against the
-then-old dense one): 250 s dense, 157 s sparse, 20.806 / 20.804 dB.
+- ``--compare adam``: forced dense (every node trained every step, as before the active
+  sets) against forced sparse (``field.ActiveSet``: the nodes a sample can reach, lazy
+  Adam). The build itself picks the form per occupancy refresh (``field.DENSE_FROM``).
+  Measured (2026-12-17, 2 shared cores, lego, 200 + 300 steps, the then-new code against
+  the then-old dense one): 250 s dense, 157 s sparse, 20.806 / 20.804 dB.
+- ``--compare spacing``: samples 0.5 voxel apart against 1 voxel (``step_voxels``; the
+  default preset trains forward-facing scenes at 1, ``TrainConfig.forward_step_voxels``).
+  Measured (2026-12-17, fern, 150 + 400 steps): 621 s / 379 s, training PSNR 25.04 /
+  25.04 dB, test PSNR 21.29 / 21.37 dB.
 """
 
 from __future__ import annotations
@@ -37,10 +43,50 @@ DATA = {
 }
 
 
-def run(scene: Path, coarse: int, fine: int, dense_from: float) -> dict[str, Any]:
+def test_psnr(result: field.FieldResult, scene: Path, downscale: int) -> float:
+    """The trained field's PSNR on the scene's test views (white background; a ray with no
+    sample in the bounds is white)."""
+    import jax
+    import jax.numpy as jnp
+
+    test = load_dataset(scene, splits=("test",), downscale=downscale).split("test")
+    assert test.images is not None
+    space, res = result.space, result.resolution
+    step = 0.5 * result.voxel
+    grid = jnp.asarray(
+        np.concatenate([result.density.reshape(-1, 1), result.color.reshape(-1, 3)], axis=1)
+    )
+    rays = field.RaySet.build(space, [f.camera for f in test.frames], list(test.images))
+    occupied = np.ones((res,) * 3, bool)
+    rng = np.random.default_rng(0)
+
+    @jax.jit
+    def render(pts: Any, ray: Any, start: Any, slots: Any) -> Any:
+        v = field._trilinear(grid, pts, res)
+        return field.composite(v[:, 0] * step, v[:, 1:], ray, start, slots.shape[0])
+
+    sse = 0.0
+    for a in range(0, len(rays), 2048):
+        idx = np.arange(a, min(a + 2048, len(rays)))
+        b = field.pack_samples(rays, idx, occupied, space, step, rng, 0.5)
+        kept = int(b["ray_mask"].sum())
+        rgb = np.asarray(render(b["pts"], b["ray"], b["start"], jnp.zeros(len(idx) + 1)))
+        target = b["target"][:kept]
+        sse += float(np.sum((np.clip(rgb[:kept], 0.0, 1.0) - target) ** 2))
+        # the dropped rays render white
+        sse += float(np.sum((1.0 - rays.target[idx]) ** 2) - np.sum((1.0 - target) ** 2))
+    mse = sse / rays.target.size
+    return -10.0 * math.log10(max(mse, 1e-10))
+
+
+def run(
+    scene: Path, coarse: int, fine: int, dense_from: float | None, step_voxels: float
+) -> dict[str, Any]:
+    """One field training; ``dense_from`` None keeps the build's own choice of form."""
     cfg = preset("default")
     header = load_dataset(scene, load_images=False)
-    ds = load_dataset(scene, splits=("train",), downscale=downscale_for(header, cfg))
+    downscale = downscale_for(header, cfg)
+    ds = load_dataset(scene, splits=("train",), downscale=downscale)
     train = ds.split("train")
     assert train.images is not None
     assert train.alpha is not None
@@ -57,14 +103,15 @@ def run(scene: Path, coarse: int, fine: int, dense_from: float) -> dict[str, Any
         active.append(info["active"])
 
     saved = field.DENSE_FROM, field.DENSE_BELOW_NODES
-    field.DENSE_FROM, field.DENSE_BELOW_NODES = dense_from, 0
+    if dense_from is not None:
+        field.DENSE_FROM, field.DENSE_BELOW_NODES = dense_from, 0
     try:
         t = time.perf_counter()
-        field.train_field(
+        result = field.train_field(
             space,
             [f.camera for f in train.frames],
             list(train.images),
-            replace(cfg.field, coarse_steps=coarse, fine_steps=fine),
+            replace(cfg.field, coarse_steps=coarse, fine_steps=fine, step_voxels=step_voxels),
             alphas=alphas,
             progress=progress,
         )
@@ -75,30 +122,45 @@ def run(scene: Path, coarse: int, fine: int, dense_from: float) -> dict[str, Any
     return {
         "seconds": round(seconds, 1),
         "psnr_last50_db": round(-10 * math.log10(float(np.mean(losses[-50:]))), 3),
+        "test_psnr_db": round(test_psnr(result, scene, downscale), 3),
         "active_fraction": round(active[-1] / res**3, 4),
     }
+
+
+#: the forms each comparison trains: name → (DENSE_FROM or None, step_voxels); DENSE_FROM
+#: 0.0: every refresh trains the whole grid, 1.1: never (always the active set)
+COMPARISONS: dict[str, dict[str, tuple[float | None, float]]] = {
+    "adam": {"dense": (0.0, 0.5), "sparse": (1.1, 0.5)},
+    "spacing": {"half-voxel": (None, 0.5), "one-voxel": (None, 1.0)},
+}
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--scene", choices=sorted(DATA), default="lego")
+    ap.add_argument("--compare", choices=sorted(COMPARISONS), default="adam")
     ap.add_argument("--coarse-steps", type=int, default=200)
     ap.add_argument("--fine-steps", type=int, default=300)
-    ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "field.json")
+    ap.add_argument("--out", type=Path, default=None, help="default: results/field-CMP-SCENE.json")
     args = ap.parse_args()
+    out_path = args.out or ROOT / "benchmarks" / "results" / (
+        f"field-{args.compare}-{args.scene}.json"
+    )
     out: dict[str, Any] = {
         "scene": args.scene,
+        "compare": args.compare,
         "coarse": args.coarse_steps,
         "fine": args.fine_steps,
     }
-    # 0.0: every refresh trains the whole grid; 1.1: never (always the active set)
-    for name, dense_from in (("dense", 0.0), ("sparse", 1.1)):
-        out[name] = run(DATA[args.scene], args.coarse_steps, args.fine_steps, dense_from)
+    forms = COMPARISONS[args.compare]
+    for name, (dense_from, step) in forms.items():
+        out[name] = run(DATA[args.scene], args.coarse_steps, args.fine_steps, dense_from, step)
         print(name, out[name], flush=True)
-    out["sparse_speedup"] = round(out["dense"]["seconds"] / out["sparse"]["seconds"], 2)
-    print("dense / sparse time:", out["sparse_speedup"])
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(out, indent=1) + "\n")
+    first, second = forms
+    out["speedup"] = round(out[first]["seconds"] / out[second]["seconds"], 2)
+    print(f"{first} / {second} time:", out["speedup"])
+    out_path.parent.mkdir(parents=True, exist_ok=True)
+    out_path.write_text(json.dumps(out, indent=1) + "\n")
 
 
 if __name__ == "__main__":
