@@ -157,9 +157,16 @@ class VariantCosts:
         time (libpng and zlib run without the GIL: in-process profiling on 2 cores left
         one idle while it encoded, ~60 % of its time); returns how many were encoded.
         The sizes are the ones ``texture_bytes`` would compute, one by one."""
+        return self.prefetch_texture_keys(
+            [(k.bd, k.cf, k.cs, k.png_cl, k.layout) for k in knobs], threads
+        )
+
+    def prefetch_texture_keys(
+        self, keys: Sequence[tuple[int, int, int, int, int]], threads: int = 2
+    ) -> int:
+        """``prefetch_textures`` for ``(BD, CF, CS, PNG-CL, layout)`` tuples."""
         todo = {}
-        for k in knobs:
-            args = (k.bd, k.cf, k.cs, k.png_cl, k.layout)
+        for args in keys:
             key = self._texture_key(*args)
             if key not in todo and not self.memo.has(key):
                 todo[key] = args

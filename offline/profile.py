@@ -228,9 +228,9 @@ def _job(task: tuple[Any, ...]) -> Any:
     assert _CTX is not None
     kind = task[0]
     if kind == "textures":  # every texture encoding of one bit depth, into the memo
-        for tkey in texture_grid():
-            if tkey[0] == task[1]:
-                _CTX.costs.texture_bytes(*tkey)
+        keys = [(*t, -1) for t in texture_grid() if t[0] == task[1]]
+        for a in range(0, len(keys), 50):  # in the memo 50 at a time: a killed job resumes
+            _CTX.costs.prefetch_texture_keys(keys[a : a + 50])
         _report(("exact-part", 1))
         return None
     if kind == "geometry":  # every geometry encoding of one QP

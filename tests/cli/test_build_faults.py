@@ -159,7 +159,9 @@ def test_killed_during_training_resumes_to_the_uninterrupted_catalog(
     _wait_for(proc, ckpt.exists, log)
     _kill_build(proc)
     assert not (store / "work" / NAME / "train" / "model").exists()
-    _build(data, store, *LOCAL_CLUSTER)
+    # resumed in this process: the cluster's start and its workers' compiles cost ~50 s,
+    # and the resume is the checkpoints' either way (the kill above had the cluster)
+    _build(data, store, "--workers", "1")
     assert _catalog(store) == _catalog(reference)
 
 
