@@ -340,7 +340,9 @@ async def test_origin_sending_other_bytes_is_never_served_or_kept(
         resp.content_length = len(BLOB)
         await resp.prepare(request)
         await resp.write(BLOB[:-100])  # right length, the last bytes wrong, and slow
-        await asyncio.sleep(0.2)
+        # slow enough that the second GET below has its 200 before the fill fails (0.2 s
+        # lost that race once on a loaded 2-core machine: 502)
+        await asyncio.sleep(2.0)
         await resp.write(b"y" * 100)
         return resp
 
