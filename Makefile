@@ -10,11 +10,15 @@ setup:
 demo: setup
 	@$(VENV)/nerfhub demo
 
+# two pytest workers (pytest-xdist), each test file on one of them (its module fixtures, the
+# browser among them, are built once); PYTEST_WORKERS=0 runs the suite in this process
+PYTEST_WORKERS ?= 2
+
 test:
 	@scripts/setup.sh --browser
 	$(VENV)/ruff check .
 	scripts/typecheck.sh
-	$(VENV)/pytest
+	$(VENV)/pytest -n $(PYTEST_WORKERS) --dist loadfile
 
 lint:
 	$(VENV)/ruff check .

@@ -266,13 +266,51 @@ APP_CODE: dict[str, tuple[int, dict[str, str], bytes]] = {}
 
 
 def _serve_app_code(route: Any) -> None:
-    """Fulfil ``/client/…`` from memory: only the scene crosses the throttled network."""
+    """Fulfil ``/client/…`` from memory: only the scene crosses the throttled network
+    (the fallback where Chromium lacks per-URL throttling, ``throttle``)."""
     url = str(route.request.url)
     if url not in APP_CODE:
         with urllib.request.urlopen(url, timeout=30) as resp:
             APP_CODE[url] = (resp.status, dict(resp.headers.items()), resp.read())
     status, headers, body = APP_CODE[url]
     route.fulfill(status=status, headers=headers, body=body)
+
+
+def throttle(context: Any, page: Any, network: tuple[float, float]) -> None:
+    """Throttle ``page`` to ``network`` (Mbit/s, RTT ms) through the DevTools protocol,
+    all but the viewer's own code (``/client/…``): the latency under test starts at the
+    scene's request, and the code's bytes would only slow the bench down.
+
+    Chromium's per-URL rules (``Network.emulateNetworkConditionsByRule``, first match
+    wins: ``/client/`` unthrottled, the rest throttled) let the server serve the code
+    itself; without them the whole page is throttled and the code is fulfilled from
+    memory by a Playwright route, which cost ~0.5 s a load (Python relays every module)."""
+    from playwright.sync_api import Error as PlaywrightError
+
+    mbps, rtt = network
+    rate = mbps * 1e6 / 8.0  # bytes per second
+    cdp = context.new_cdp_session(page)
+    cdp.send("Network.enable")
+    limited = {
+        "offline": False,
+        "latency": rtt,
+        "downloadThroughput": rate,
+        "uploadThroughput": rate,
+    }
+    free = {"offline": False, "latency": 0, "downloadThroughput": -1, "uploadThroughput": -1}
+    try:
+        cdp.send(
+            "Network.emulateNetworkConditionsByRule",
+            {
+                "matchedNetworkConditions": [
+                    {"urlPattern": "*://*:*/client/*", **free},
+                    {"urlPattern": "", **limited},
+                ]
+            },
+        )
+    except PlaywrightError:  # an older Chromium: no per-URL rules
+        cdp.send("Network.emulateNetworkConditions", limited)
+        context.route("**/client/**", _serve_app_code)
 
 
 def browser_load(
@@ -291,20 +329,7 @@ def browser_load(
         page.on("console", lambda m: errors.append(m.text) if m.type == "error" else None)
         page.on("pageerror", lambda e: errors.append(str(e)))
         if network is not None:
-            mbps, rtt = network
-            cdp = context.new_cdp_session(page)
-            cdp.send("Network.enable")
-            rate = mbps * 1e6 / 8.0  # bytes per second
-            cdp.send(
-                "Network.emulateNetworkConditions",
-                {
-                    "offline": False,
-                    "latency": rtt,
-                    "downloadThroughput": rate,
-                    "uploadThroughput": rate,
-                },
-            )
-        context.route("**/client/**", _serve_app_code)
+            throttle(context, page, network)
         page.add_init_script(RECORD_EVENTS)
         page.goto(f"{base}/?{query}", wait_until="commit", timeout=LOAD_TIMEOUT_MS)
         page.wait_for_function(

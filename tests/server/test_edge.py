@@ -335,14 +335,19 @@ async def fake_origin(aiohttp_server: Any, behaviour: Behaviour) -> Any:
 async def test_origin_sending_other_bytes_is_never_served_or_kept(
     aiohttp_server: Any, aiohttp_client: Any, tmp_path: Path
 ) -> None:
+    calls: list[int] = []
+    streaming = asyncio.Event()  # set once the client has the second GET's 200
+
     async def liar(request: web.Request) -> web.StreamResponse:
+        calls.append(1)
         resp = web.StreamResponse()
         resp.content_length = len(BLOB)
         await resp.prepare(request)
-        await resp.write(BLOB[:-100])  # right length, the last bytes wrong, and slow
-        # slow enough that the second GET below has its 200 before the fill fails (0.2 s
-        # lost that race once on a loaded 2-core machine: 502)
-        await asyncio.sleep(2.0)
+        await resp.write(BLOB[:-100])  # right length, the last bytes wrong
+        if len(calls) > 1:
+            # the streamed GET: hold the last bytes until its client has the 200, so the
+            # fill fails mid-stream however slow the machine is
+            await asyncio.wait_for(streaming.wait(), timeout=30)
         await resp.write(b"y" * 100)
         return resp
 
@@ -355,8 +360,10 @@ async def test_origin_sending_other_bytes_is_never_served_or_kept(
     assert "sha256" in (await resp.json())["error"]["message"]
     streamed = await client.get(f"/assets/{SHA}")
     assert streamed.status == 200
+    streaming.set()
     with pytest.raises(aiohttp.ClientPayloadError):  # streamed: cut short, never a clean end
         await streamed.read()
+    assert len(calls) == 2  # the failed fill was not kept: the second GET went to the origin
     stats = await (await client.get("/admin/cache", headers=AUTH)).json()
     assert stats["entries"] == 0
     assert not list((tmp_path / "e" / "partial").iterdir())
