@@ -44,20 +44,25 @@ DATA = {
 
 
 def test_psnr(result: field.FieldResult, scene: Path, downscale: int) -> float:
-    """The trained field's PSNR on the scene's test views (white background; a ray with no
-    sample in the bounds is white)."""
+    """The trained field's PSNR on the scene's test views (every 8th where there are more
+    than 25, as issue 3 scores lego: 25 of 200; white background; a ray with no sample in
+    the bounds is white). Samples 0.5 voxel apart in the nodes whose density reaches
+    alpha 1e-3 (dilated by one node): the whole grid made lego's 200 views take > 20 min."""
     import jax
     import jax.numpy as jnp
+    from scipy.ndimage import maximum_filter
 
     test = load_dataset(scene, splits=("test",), downscale=downscale).split("test")
     assert test.images is not None
+    every = 8 if len(test.frames) > 25 else 1
+    frames, images = test.frames[::every], list(test.images)[::every]
     space, res = result.space, result.resolution
     step = 0.5 * result.voxel
     grid = jnp.asarray(
         np.concatenate([result.density.reshape(-1, 1), result.color.reshape(-1, 3)], axis=1)
     )
-    rays = field.RaySet.build(space, [f.camera for f in test.frames], list(test.images))
-    occupied = np.ones((res,) * 3, bool)
+    rays = field.RaySet.build(space, [f.camera for f in frames], images)
+    occupied = maximum_filter((1.0 - np.exp(-result.density * step)) > 1e-3, size=3)
     rng = np.random.default_rng(0)
 
     @jax.jit
