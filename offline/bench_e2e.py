@@ -932,8 +932,8 @@ def report_md(doc: dict[str, Any]) -> str:
         "",
         "## Method",
         "",
-        "Every load is a fresh Chromium context (empty cache) throttled with "
-        "`Network.emulateNetworkConditions`, opening the viewer at the dataset view "
+        "Every load is a fresh Chromium context (empty cache) throttled through the DevTools "
+        "protocol (`Network.emulateNetworkConditionsByRule`), opening the viewer at the dataset view "
         "`test:0` (benchmark off). Latency = the viewer's request-to-first-rendered-frame "
         "(`nerfhub:first-frame`); network = Resource Timing (last blob's `responseEnd` minus "
         "the manifest's `startTime`). Quality = PSNR/SSIM of the captured frame against the "
@@ -948,8 +948,8 @@ def report_md(doc: dict[str, Any]) -> str:
         "device's render time and fps come from its LUT, whose rates are at the canvas its "
         "file names (the paper's 800×800 / 1008×756), while this browser renders the dataset "
         "view at the store's resolution. The viewer's own code (`/client/…`: its modules, "
-        "three.js, the Draco decoder) is served to each context from memory, as a returning "
-        "visitor's cache would: only the scene (`/scenes`, `/assets`) crosses the throttled "
+        "three.js, the Draco decoder) is exempt from the throttle, as a returning visitor's "
+        "cache would have it: only the scene (`/scenes`, `/assets`) crosses the throttled "
         "network, and no context has any of it cached.",
         "",
         "Networks (Mbit/s, RTT): "
