@@ -124,6 +124,15 @@ RESOURCE_TIMING = """
   transferSize: e.transferSize, encodedBodySize: e.encodedBodySize,
 }))
 """
+#: what a load reads back once its first frame (and fps window) is over
+AFTER_LOAD = f"""
+async () => ({{
+  events: window.__nh,
+  timing: ({RESOURCE_TIMING.strip()})(),
+  manifest: window.nerfhub.manifest,
+  shot: await window.nerfhub.capture(),
+}})
+"""
 
 
 @dataclass(frozen=True)
@@ -343,7 +352,6 @@ def browser_load(
             raise InputError(f"the viewer failed on /?{query}: {failed[0]}")
         first = next(e for e in events if e["name"] == "nerfhub:first-frame")
         t_first = float(first["t"])
-        fps_values: list[float] = []
         if fps_window:
             # the viewer renders continuously for 5 s after the first frame, an fps event a
             # second and a last one when the stretch ends; a page that never sends that one
@@ -355,15 +363,18 @@ def browser_load(
                 timeout=LOAD_TIMEOUT_MS,
                 polling=200,
             )
-            events = page.evaluate("window.__nh")
-            fps_values = [
-                float(e["detail"]["fps"])
-                for e in events
-                if e["name"] == "nerfhub:fps" and e["t"] <= t_first + FPS_WINDOW_MS + 1500
-            ]
-        timing = page.evaluate(RESOURCE_TIMING)
-        manifest = page.evaluate("window.nerfhub.manifest")
-        shot = page.evaluate("async () => await window.nerfhub.capture()")
+        # one round trip: the page renders continuously after its first frame (up to
+        # 250 ms a frame on lego in SwiftShader), and each evaluate waits for a gap
+        # between frames (four calls were ~1.1 s of a lego load, 2026-12-17)
+        after = page.evaluate(AFTER_LOAD)
+        timing, manifest, shot = after["timing"], after["manifest"], after["shot"]
+        fps_values = [
+            float(e["detail"]["fps"])
+            for e in after["events"]
+            if fps_window
+            and e["name"] == "nerfhub:fps"
+            and e["t"] <= t_first + FPS_WINDOW_MS + 1500
+        ]
     finally:
         context.close()
     scene_path = f"/scenes/{manifest['scene']}" if "scene" in manifest else None
@@ -933,24 +944,24 @@ def report_md(doc: dict[str, Any]) -> str:
         "## Method",
         "",
         "Every load is a fresh Chromium context (empty cache) throttled through the DevTools "
-        "protocol (`Network.emulateNetworkConditionsByRule`), opening the viewer at the dataset view "
-        "`test:0` (benchmark off). Latency = the viewer's request-to-first-rendered-frame "
-        "(`nerfhub:first-frame`); network = Resource Timing (last blob's `responseEnd` minus "
-        "the manifest's `startTime`). Quality = PSNR/SSIM of the captured frame against the "
-        "highest-quality variant's frame in the same browser (`ref`) and against the "
-        "dataset image where the dataset is present (`gt`). fps = mean of `nerfhub:fps` over "
-        f"5 s after the first frame, measured on {fps_where} of a variant this browser's "
-        "class negotiated and of the baseline (a simulated class's fps is its LUT's, so "
-        f"loads only simulated classes chose skip the 5 s){fps_reuse}. Each distinct variant "
-        "is loaded once per (network, repetition) and shared by the contexts that negotiate "
-        "it; the fps and tolerance sweeps run on the headline network; the baseline is pinned "
-        "(`variant=baseline`). Medians with [min–max] over the repetitions. A simulated "
-        "device's render time and fps come from its LUT, whose rates are at the canvas its "
-        "file names (the paper's 800×800 / 1008×756), while this browser renders the dataset "
-        "view at the store's resolution. The viewer's own code (`/client/…`: its modules, "
-        "three.js, the Draco decoder) is exempt from the throttle, as a returning visitor's "
-        "cache would have it: only the scene (`/scenes`, `/assets`) crosses the throttled "
-        "network, and no context has any of it cached.",
+        "protocol (`Network.emulateNetworkConditionsByRule`), opening the viewer at the "
+        "dataset view `test:0` (benchmark off). Latency = the viewer's "
+        "request-to-first-rendered-frame (`nerfhub:first-frame`); network = Resource Timing "
+        "(last blob's `responseEnd` minus the manifest's `startTime`). Quality = PSNR/SSIM of"
+        " the captured frame against the highest-quality variant's frame in the same browser "
+        "(`ref`) and against the dataset image where the dataset is present (`gt`). fps = "
+        f"mean of `nerfhub:fps` over 5 s after the first frame, measured on {fps_where} of a "
+        "variant this browser's class negotiated and of the baseline (a simulated class's fps"
+        f" is its LUT's, so loads only simulated classes chose skip the 5 s){fps_reuse}. Each "
+        "distinct variant is loaded once per (network, repetition) and shared by the contexts"
+        " that negotiate it; the fps and tolerance sweeps run on the headline network; the "
+        "baseline is pinned (`variant=baseline`). Medians with [min–max] over the "
+        "repetitions. A simulated device's render time and fps come from its LUT, whose rates"
+        " are at the canvas its file names (the paper's 800×800 / 1008×756), while this "
+        "browser renders the dataset view at the store's resolution. The viewer's own code "
+        "(`/client/…`: its modules, three.js, the Draco decoder) is exempt from the throttle,"
+        " as a returning visitor's cache would have it: only the scene (`/scenes`, `/assets`)"
+        " crosses the throttled network, and no context has any of it cached.",
         "",
         "Networks (Mbit/s, RTT): "
         + ", ".join(f"{n} ({c[0]:.3g}, {c[1]:g} ms)" for n, c in doc["networks"].items())
@@ -1156,10 +1167,18 @@ def _scene_list(args: argparse.Namespace) -> list[tuple[Path, str]]:
     if len(stores) == 1:
         if not scenes:
             raise InputError("give --scene NAME")
-        return [(stores[0], s) for s in scenes]
-    if len(stores) != len(scenes):
+        pairs = [(stores[0], s) for s in scenes]
+    elif len(stores) != len(scenes):
         raise InputError(f"{len(stores)} --store but {len(scenes)} --scene: pair them up")
-    return list(zip(stores, scenes, strict=True))
+    else:
+        pairs = list(zip(stores, scenes, strict=True))
+    for store, name in pairs:  # before the first scene's minutes of loads, not after
+        if not (Path(store) / "catalogs" / f"{name}.json").is_file():
+            raise InputError(
+                f"{store} has no published scene {name!r} (no catalogs/{name}.json): build it "
+                f"first (nerfhub build DATA --store {store} --name {name})"
+            )
+    return pairs
 
 
 def _networks(spec: str) -> list[str]:

@@ -250,3 +250,29 @@ def test_quick_mode_runs_end_to_end(viewer_store: Path, tmp_path: Path) -> None:
     assert "## Targets" in md
     assert "simulated" in md
     assert "nerfhub bench e2e --quick" in md
+
+
+def test_a_store_without_the_scene_stops_before_any_load(tmp_path: Path) -> None:
+    (tmp_path / "store" / "catalogs").mkdir(parents=True)
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "nerfhub",
+            "bench",
+            "e2e",
+            "--out",
+            str(tmp_path / "out"),
+            "--store",
+            str(tmp_path / "store"),
+            "--scene",
+            "lego",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert proc.returncode == 2, proc.stderr[-2000:]
+    assert "no published scene 'lego'" in proc.stderr
+    assert "nerfhub build" in proc.stderr
+    assert not (tmp_path / "out").exists()  # nothing written
