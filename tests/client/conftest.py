@@ -22,17 +22,15 @@ from nerfhub.offline.bench_e2e import CHROMIUM, CHROMIUM_ARGS, serve
 from nerfhub.offline.build import profile_stored, scene_work
 from nerfhub.offline.profile import ProfileConfig
 from nerfhub.offline.search import SearchConfig
-from nerfhub.offline.train import train_scene
-from tests.offline.training_fixtures import small_config, small_scene
+from tests.offline.training_fixtures import copy_of_small_training
 
 PROFILE = ProfileConfig(search=SearchConfig(pop_size=20, max_generations=4), views=3, workers=1)
 
 
 @pytest.fixture(scope="session")
 def viewer_store(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    data = small_scene(tmp_path_factory.mktemp("data"))
     root = tmp_path_factory.mktemp("store")
-    train_scene(data, scene_work(root, "small") / "train", small_config(), log=lambda _: None)
+    copy_of_small_training(tmp_path_factory, scene_work(root, "small") / "train")
     profile_stored(root, "small", PROFILE, log=lambda _: None)
     blobs = BlobStore(root)
     catalogs = Catalogs(blobs)

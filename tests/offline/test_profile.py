@@ -23,8 +23,7 @@ from nerfhub.offline.quality import QualityEvaluator, reference_images, sample_v
 from nerfhub.offline.render import SceneRenderer
 from nerfhub.offline.representation import Representation
 from nerfhub.offline.search import SearchConfig
-from nerfhub.offline.train import train_scene
-from tests.offline.training_fixtures import small_config, small_scene
+from tests.offline.training_fixtures import copy_of_small_training
 
 pytestmark = pytest.mark.slow
 
@@ -34,9 +33,8 @@ SMALL = ProfileConfig(search=SearchConfig(), views=3, workers=1)  # the paper's 
 
 @pytest.fixture(scope="module")
 def store(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    data = small_scene(tmp_path_factory.mktemp("data"))
     root = tmp_path_factory.mktemp("store")
-    train_scene(data, scene_work(root, "small") / "train", small_config(), log=lambda _: None)
+    copy_of_small_training(tmp_path_factory, scene_work(root, "small") / "train")
     return root
 
 

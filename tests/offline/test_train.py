@@ -16,20 +16,26 @@ from nerfhub.offline.metrics import psnr
 from nerfhub.offline.render import SceneRenderer
 from nerfhub.offline.representation import Representation
 from nerfhub.offline.train import train_scene
-from tests.offline.training_fixtures import small_config, small_scene
+from tests.offline.training_fixtures import (
+    copy_of_small_training,
+    shared_small_training,
+    small_config,
+)
 
 pytestmark = pytest.mark.slow
 
 
 @pytest.fixture(scope="module")
 def data(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    return small_scene(tmp_path_factory.mktemp("data"))
+    """The shared small scene (read only): ``trained`` was trained on this very folder, so
+    the stage fingerprints (which hold the data path) match it."""
+    return shared_small_training(tmp_path_factory)[0]
 
 
 @pytest.fixture(scope="module")
 def trained(data: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
     out = tmp_path_factory.mktemp("run") / "out"
-    train_scene(data, out, small_config(), log=lambda _: None)
+    copy_of_small_training(tmp_path_factory, out)
     return out
 
 

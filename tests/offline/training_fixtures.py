@@ -5,6 +5,8 @@ from __future__ import annotations
 from dataclasses import replace
 from pathlib import Path
 
+import pytest
+
 from nerfhub.offline.builtin import BuiltinSceneConfig, write_builtin_scene
 from nerfhub.offline.presets import TrainConfig, preset
 
@@ -41,3 +43,36 @@ def small_config() -> TrainConfig:
         ),
         smf=replace(base.smf, steps=40, batch=2048, checkpoint_every=80, log_every=20),
     )
+
+
+def shared_small_training(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
+    """``(data, train_dir)``: the small scene trained with ``small_config()`` once per test
+    session, shared by the pytest-xdist workers (the first to ask trains it under a file
+    lock, the others wait and reuse it). Three modules train exactly this (~15-80 s each,
+    the most under contention); copy ``train_dir`` before writing into it."""
+    import fcntl
+    import os
+
+    from nerfhub.offline.train import train_scene
+
+    base = tmp_path_factory.getbasetemp()
+    if os.environ.get("PYTEST_XDIST_WORKER"):
+        base = base.parent  # shared by the workers of this session
+    root = base / "shared-small-training"
+    data, out = root / "data" / "builtin", root / "train"
+    with open(base / "shared-small-training.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if not (root / "done").exists():
+            small_scene(root / "data")
+            train_scene(data, out, small_config(), log=lambda _: None)
+            (root / "done").write_text("ok\n")
+    return data, out
+
+
+def copy_of_small_training(tmp_path_factory: pytest.TempPathFactory, dest: Path) -> Path:
+    """``shared_small_training``'s train folder copied to ``dest``; returns the data dir."""
+    import shutil
+
+    data, out = shared_small_training(tmp_path_factory)
+    shutil.copytree(out, dest)
+    return data
