@@ -15,7 +15,9 @@ rendered, 0.5 voxel apart whatever the training spacing) and the active fraction
 - ``--compare spacing``: samples 0.5 voxel apart against 1 voxel (``step_voxels``; the
   default preset trains forward-facing scenes at 1, ``TrainConfig.forward_step_voxels``).
   Measured (2026-12-17, fern, 150 + 400 steps): 621 s / 379 s, training PSNR 25.04 /
-  25.04 dB, test PSNR 21.29 / 21.37 dB.
+  25.04 dB, test PSNR 21.29 / 21.37 dB; lego, 200 + 600 steps: 225 s / 146 s, training
+  PSNR 22.98 / 23.07 dB, test PSNR (25 views) 23.815 / 23.823 dB, so the default preset
+  samples synthetic scenes one voxel apart too.
 """
 
 from __future__ import annotations

@@ -117,8 +117,16 @@ PRESETS: dict[str, TrainConfig] = {
     "default": replace(
         _BASE,
         preset="default",
+        # synthetic scenes too sample one voxel apart: lego, 200 + 600 steps side by side
+        # (2026-12-17, benchmarks/bench_field.py --compare spacing): 225 s at 0.5 voxel,
+        # 146 s at 1, the field's PSNR on 25 test views 23.815 / 23.823 dB
         field=replace(
-            _BASE.field, coarse_resolution=64, resolution=160, coarse_steps=400, fine_steps=2000
+            _BASE.field,
+            coarse_resolution=64,
+            resolution=160,
+            coarse_steps=400,
+            fine_steps=2000,
+            step_voxels=1.0,
         ),
         texels=replace(_BASE.texels, steps_widest=4000, steps_per_width=1000, steps_final=1500),
         smf=replace(_BASE.smf, steps=600, lr=3e-3),

@@ -30,6 +30,10 @@ def test_forward_scenes_sample_their_field_a_voxel_apart() -> None:
     cfg = preset("default")
     assert field_config(cfg, "forward").step_voxels == 1.0
     assert field_config(cfg, "synthetic") == cfg.field
+    assert cfg.field.step_voxels == 1.0  # the default preset: synthetic scenes too
+    tiny = preset("tiny")  # the tests' and the demo's preset keeps half a voxel for synthetic
+    assert field_config(tiny, "synthetic").step_voxels == 0.5
+    assert field_config(tiny, "forward").step_voxels == 1.0
     off = parse_override(cfg, "forward_step_voxels=none")
     assert field_config(off, "forward") == cfg.field
     # a changed spacing retrains the field (and so every later stage)
