@@ -51,7 +51,7 @@ bench-server: setup
 	$(VENV)/python benchmarks/bench_server.py
 
 # The end-to-end evaluation (issue 7) serves stores built by `nerfhub build` at the default
-# preset into benchmarks/stores/ (once; lego ~26 min, fern ~75 min on 2 cores, resumed if
+# preset into benchmarks/stores/ (once; lego ~26 min, fern ~50 min on 2 cores, resumed if
 # interrupted) and the built-in scene (the demo's build, a few minutes), then drives
 # Chromium: docs/results/e2e.md.
 SHARED := ../shared/data

@@ -1,8 +1,8 @@
 """Training presets: one frozen base, each preset a named ``dataclasses.replace`` of it.
 
 ``tiny``    the built-in scene at its own 100×100; a few minutes on 2 cores; tests, demo.
-``default`` synthetic scenes at 200×200, forward-facing at 252×189 (CPU, ~45 min for the
-            model and the baseline on 2 cores).
+``default`` synthetic scenes at 200×200, forward-facing at 252×189 (CPU; lego ~15 min,
+            fern ~35 min for the model and the baseline on 2 cores).
 ``paper``   the paper's resolutions (800×800, 1008×756) and finer grids, for a GPU: JAX uses
             a CUDA build of jaxlib when one is installed, nothing else changes.
 
@@ -42,6 +42,11 @@ class TrainConfig:
     #: bound; side by side on fern (150 + 400 steps, default preset, 2026-12-17): 0.5 voxel
     #: 621 s, test PSNR 21.29 dB; 1 voxel 379 s, 21.37 dB (same training PSNR, 25.04 dB)
     forward_step_voxels: float | None = 1.0
+    #: ``field.fine_steps`` for forward-facing scenes (None: ``field.fine_steps``). A forward
+    #: scene's few views are overfit by a long fine phase: fern (17 views, 2026-12-17, the
+    #: field's own PSNR on its 3 test views) 400 + 600 steps 22.60 dB in ~10 min, 400 + 2,000
+    #: steps 21.73 dB in 33 min; the ``default`` preset sets 600
+    forward_fine_steps: int | None = None
     #: iso level of marching cubes, as the opacity of one voxel of material
     surface_alpha: float = 0.5
     #: texels per triangle side in the atlas: 1 (one texel per triangle) or 2 (2×2 blocks,
@@ -68,6 +73,10 @@ class TrainConfig:
         if self.forward_step_voxels is not None and not 0 < self.forward_step_voxels <= 4:
             raise InputError(
                 f"forward_step_voxels must be in (0, 4] or None, got {self.forward_step_voxels}"
+            )
+        if self.forward_fine_steps is not None and self.forward_fine_steps < 1:
+            raise InputError(
+                f"forward_fine_steps must be >= 1 or None, got {self.forward_fine_steps}"
             )
         for name in ("synthetic_width", "forward_width"):
             v = getattr(self, name)
@@ -128,6 +137,7 @@ PRESETS: dict[str, TrainConfig] = {
             fine_steps=2000,
             step_voxels=1.0,
         ),
+        forward_fine_steps=600,
         texels=replace(_BASE.texels, steps_widest=4000, steps_per_width=1000, steps_final=1500),
         smf=replace(_BASE.smf, steps=600, lr=3e-3),
     ),

@@ -88,6 +88,7 @@ def stage_fingerprints(data_dir: Path, config: TrainConfig) -> dict[str, Any]:
         "synthetic_width": config.synthetic_width,
         "forward_width": config.forward_width,
         "forward_step_voxels": config.forward_step_voxels,
+        "forward_fine_steps": config.forward_fine_steps,
         "field": asdict(config.field),
     }
     surface = {
@@ -125,10 +126,16 @@ def sync_work(work: Path, fingerprints: dict[str, Any], log: Callable[[str], Non
 
 
 def field_config(config: TrainConfig, scene_type: str) -> FieldConfig:
-    """The field stage's settings for a scene type (``TrainConfig.forward_step_voxels``)."""
-    if scene_type == "forward" and config.forward_step_voxels is not None:
-        return replace(config.field, step_voxels=config.forward_step_voxels)
-    return config.field
+    """The field stage's settings for a scene type (``TrainConfig.forward_step_voxels``,
+    ``TrainConfig.forward_fine_steps``)."""
+    field = config.field
+    if scene_type != "forward":
+        return field
+    if config.forward_step_voxels is not None:
+        field = replace(field, step_voxels=config.forward_step_voxels)
+    if config.forward_fine_steps is not None:
+        field = replace(field, fine_steps=config.forward_fine_steps)
+    return field
 
 
 def _stage_field(

@@ -35,12 +35,27 @@ def test_forward_scenes_sample_their_field_a_voxel_apart() -> None:
     assert field_config(tiny, "synthetic").step_voxels == 0.5
     assert field_config(tiny, "forward").step_voxels == 1.0
     off = parse_override(cfg, "forward_step_voxels=none")
-    assert field_config(off, "forward") == cfg.field
+    assert field_config(off, "forward").step_voxels == cfg.field.step_voxels
     # a changed spacing retrains the field (and so every later stage)
     fp, fp_off = stage_fingerprints(Path("x"), cfg), stage_fingerprints(Path("x"), off)
     assert fp["field"] != fp_off["field"]
     with pytest.raises(InputError, match="forward_step_voxels"):
         parse_override(cfg, "forward_step_voxels=0").validate()
+
+
+def test_forward_scenes_train_a_shorter_fine_phase() -> None:
+    from nerfhub.offline.train import field_config, stage_fingerprints
+
+    cfg = preset("default")
+    assert field_config(cfg, "forward").fine_steps == 600
+    assert field_config(cfg, "synthetic").fine_steps == cfg.field.fine_steps == 2000
+    assert field_config(preset("tiny"), "forward").fine_steps == preset("tiny").field.fine_steps
+    off = parse_override(cfg, "forward_fine_steps=none")
+    assert field_config(off, "forward").fine_steps == 2000
+    fp, fp_off = stage_fingerprints(Path("x"), cfg), stage_fingerprints(Path("x"), off)
+    assert fp["field"] != fp_off["field"]
+    with pytest.raises(InputError, match="forward_fine_steps"):
+        parse_override(cfg, "forward_fine_steps=0").validate()
 
 
 @pytest.mark.parametrize(
