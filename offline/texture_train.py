@@ -267,12 +267,49 @@ def batch_loss(
 
 
 def smoothness(logits: Any, edges: Any) -> Any:
-    """Mean squared difference of the features of adjacent texels, ``edges`` (E, 2)."""
+    """Mean squared difference of the features of adjacent texels, ``edges`` (E, 2).
+
+    Its gradient is ``smoothness_grad``, which training uses instead of autodiff."""
     import jax
     import jax.numpy as jnp
 
     f = jax.nn.sigmoid(logits)
     return jnp.mean((f[edges[:, 0]] - f[edges[:, 1]]) ** 2)
+
+
+def neighbour_table(edges: NDArray[np.integer], n_texels: int) -> NDArray[np.int32]:
+    """Each texel's neighbours, (T, K) with K the largest degree (3 with one texel per
+    triangle), padded with the texel itself (a zero difference): every pair of ``edges``
+    appears once from each end."""
+    e = np.asarray(edges, np.int64).reshape(-1, 2)
+    src = np.concatenate([e[:, 0], e[:, 1]])
+    dst = np.concatenate([e[:, 1], e[:, 0]])
+    order = np.argsort(src, kind="stable")
+    src, dst = src[order], dst[order]
+    degree = np.bincount(src, minlength=n_texels)
+    k = max(int(degree.max()) if degree.size else 0, 1)
+    table = np.repeat(np.arange(n_texels, dtype=np.int64)[:, None], k, axis=1)
+    first = np.cumsum(degree) - degree
+    table[src, np.arange(len(src)) - first[src]] = dst
+    return table.astype(np.int32)
+
+
+def smoothness_grad(features: Any, table: Any, n_edges: Any) -> Any:
+    """The gradient of ``smoothness(logits, edges)`` with respect to the logits, from the
+    features ``sigmoid(logits)``, ``table = neighbour_table(edges)`` and ``n_edges``.
+
+    d/df_i of (1 / 8E) Σ_pairs |f_a − f_b|² is (2 / 8E) Σ_{j ∈ N(i)} (f_i − f_j), a sum
+    over the texel's own row of the table, then the sigmoid's chain rule: gathers only, one
+    per column of the table. On XLA's CPU autodiff's form (a scatter-add of 2E rows, the
+    sigmoid fused into every gather) was 54 of fern's 85 ms a step; ``features`` must come
+    computed (an argument, not an expression of the logits) for the gathers to stay cheap.
+    """
+    import jax.numpy as jnp
+
+    k = table.shape[1]
+    near = sum(jnp.take(features, table[:, j], axis=0) for j in range(k))
+    g = (2.0 / (N_FEATURES * n_edges)) * (k * features - near)
+    return g * features * (1.0 - features)
 
 
 def _step_impl(
@@ -285,21 +322,27 @@ def _step_impl(
     lr_f: Any,
     lr_m: Any,
     quant: Any,
-    edges: Any,
+    features: Any,
+    table: Any,
+    n_edges: Any,
     smooth: Any,
     *,
     width: int,
+    prior: bool,
 ) -> tuple[dict[str, Any], Any, Any, Any]:
-    """One Adam step on a batch at MLP width ``width`` (static: one compile per width).
+    """One Adam step on a batch at MLP width ``width`` (static: one compile per width) of
+    the photometric MSE plus ``smooth`` × the smoothness prior when ``prior`` (static;
+    ``features`` is ``sigmoid`` of the logits, computed by the caller).
 
     The returned loss is the photometric MSE alone (what PSNR is computed from)."""
     import jax
 
-    def total(params: dict[str, Any]) -> Any:
-        mse = batch_loss(params, blocks, dirs, target, quant, width)
-        return mse + smooth * smoothness(params["logits"], edges), mse
-
-    (_, loss), grads = jax.value_and_grad(total, has_aux=True)(params)
+    loss, grads = jax.value_and_grad(batch_loss)(params, blocks, dirs, target, quant, width)
+    if prior:
+        grads = {
+            "logits": grads["logits"] + smooth * smoothness_grad(features, table, n_edges),
+            "mlp": grads["mlp"],
+        }
     adam = _adam()
     up_f, opt_f = adam.update(grads["logits"], opt_f)
     up_m, opt_m = adam.update(grads["mlp"], opt_m)
@@ -319,8 +362,21 @@ def _train_step() -> Any:
     if _STEP is None:
         import jax
 
-        _STEP = jax.jit(_step_impl, static_argnames=("width",), donate_argnums=(0, 1, 2))
+        _STEP = jax.jit(_step_impl, static_argnames=("width", "prior"), donate_argnums=(0, 1, 2))
     return _STEP
+
+
+_FEATURES: Any = None
+
+
+def _features() -> Any:
+    """The jitted ``sigmoid`` of the logits (its own computation: see ``smoothness_grad``)."""
+    global _FEATURES
+    if _FEATURES is None:
+        import jax
+
+        _FEATURES = jax.jit(jax.nn.sigmoid)
+    return _FEATURES
 
 
 # -- reorder ------------------------------------------------------------------------------
@@ -479,12 +535,20 @@ def train_texels(
 
     step_fn = _train_step()
     if neighbours is not None and len(neighbours) and config.smooth_weight > 0:
-        edges = jnp.asarray(np.asarray(neighbours, np.int32))
-        if int(edges.max()) >= n_texels or int(edges.min()) < 0:
+        pairs = np.asarray(neighbours, np.int64).reshape(-1, 2)
+        if int(pairs.max()) >= n_texels or int(pairs.min()) < 0:
             raise InputError(f"neighbour pairs index texels outside 0..{n_texels - 1}")
-        smooth = np.float32(config.smooth_weight)
+        table = jnp.asarray(neighbour_table(pairs, n_texels))
+        n_edges, smooth, prior = np.float32(len(pairs)), np.float32(config.smooth_weight), True
     else:
-        edges, smooth = jnp.zeros((1, 2), jnp.int32), np.float32(0.0)
+        table, n_edges, smooth, prior = (
+            jnp.zeros((1, 1), jnp.int32),
+            np.float32(1),
+            np.float32(0),
+            False,
+        )
+    features_fn = _features()
+    no_features = jnp.zeros((1, N_FEATURES), jnp.float32)
     window = LossWindow()
     blocks_all, dirs_all, target_all = pixels.texel_blocks, pixels.directions, pixels.target
     for step in range(start, total):
@@ -510,9 +574,12 @@ def train_texels(
             decayed_lr(config.lr_features, config.lr_final_ratio, step, total),
             decayed_lr(config.lr_mlp, config.lr_final_ratio, step, total),
             np.float32(phase.quantized),
-            edges,
+            features_fn(params["logits"]) if prior else no_features,
+            table,
+            n_edges,
             smooth,
             width=width,
+            prior=prior,
         )
         window.add(step, phase.name, width, loss)
         done = step + 1

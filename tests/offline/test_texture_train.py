@@ -21,9 +21,12 @@ from nerfhub.offline.texture_train import (
     TrainingDiverged,
     batch_loss,
     hidden_permutations,
+    neighbour_table,
     permute_hidden,
     quantize_ste,
     sample_step,
+    smoothness,
+    smoothness_grad,
     train_texels,
 )
 from tests.offline.test_pixels import ToyScene, toy_scene
@@ -115,6 +118,57 @@ def test_baseline_trains_only_the_narrowest_width(scene: ToyScene, pixels: Pixel
     assert result.widths == (16,)
     assert {h["width"] for h in result.history} == {16}
     assert _psnr(pixels, result.features, result.master) > 30.0
+
+
+def test_neighbour_table_lists_every_pair_from_both_ends() -> None:
+    pairs = np.array([[0, 1], [1, 2], [2, 0], [3, 1]])
+    table = neighbour_table(pairs, 5)
+    assert table.shape == (5, 3)  # texel 1 has three neighbours
+    for t in range(5):
+        want = sorted([b for a, b in pairs if a == t] + [a for a, b in pairs if b == t])
+        row = table[t].tolist()
+        assert sorted(x for x in row if x != t) == want
+        assert row.count(t) == 3 - len(want)  # padded with itself: a zero difference
+
+
+def test_smoothness_gradient_is_autodiffs_with_gathers_only() -> None:
+    import jax
+    import jax.numpy as jnp
+
+    rng = np.random.default_rng(3)
+    pairs = rng.integers(0, 40, (90, 2))
+    pairs = pairs[pairs[:, 0] != pairs[:, 1]]
+    logits = rng.standard_normal((40, 8)).astype(np.float32)
+    want = jax.grad(smoothness)(jnp.asarray(logits), jnp.asarray(pairs))
+    got = smoothness_grad(
+        jax.nn.sigmoid(jnp.asarray(logits)),
+        jnp.asarray(neighbour_table(pairs, 40)),
+        np.float32(len(pairs)),
+    )
+    scale = float(np.abs(np.asarray(want)).max())
+    np.testing.assert_allclose(np.asarray(got), np.asarray(want), rtol=1e-4, atol=1e-5 * scale)
+
+
+def test_the_smoothness_prior_pulls_neighbours_together(scene: ToyScene, pixels: PixelSet) -> None:
+    # the toy atlas is random, so its neighbours differ; the prior trades fit for smoothness
+    side = int(np.sqrt(scene.n_texels))
+    grid = np.arange(scene.n_texels).reshape(side, side)
+    pairs = np.concatenate(
+        [
+            np.stack([grid[:, :-1].ravel(), grid[:, 1:].ravel()], 1),
+            np.stack([grid[:-1].ravel(), grid[1:].ravel()], 1),
+        ]
+    )
+    config = TexelTrainConfig(
+        progressive=False, steps_widest=300, steps_final=0, batch=BATCH, log_every=50
+    )
+
+    def roughness(weight: float) -> float:
+        cfg = dataclasses.replace(config, smooth_weight=weight)
+        f = train_texels(pixels, scene.n_texels, None, cfg, neighbours=pairs).features
+        return float(np.mean((f[pairs[:, 0]] - f[pairs[:, 1]]) ** 2))
+
+    assert roughness(30.0) < 0.5 * roughness(0.0)
 
 
 def test_width_sampling_is_uniform_over_the_active_set() -> None:
