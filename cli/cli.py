@@ -26,6 +26,10 @@ def _handler(module: str, name: str) -> Handler:
     """A handler that imports ``module`` only when the subcommand actually runs."""
 
     def run(args: argparse.Namespace) -> int:
+        if module.startswith("nerfhub.offline."):  # the commands that compile with JAX
+            from nerfhub.offline.jax_cache import configure
+
+            configure()
         fn: Handler = getattr(importlib.import_module(module), name)
         return fn(args)
 
@@ -63,6 +67,25 @@ def _positive_int(text: str) -> int:
     if value < 1:
         raise argparse.ArgumentTypeError(f"expected a positive integer, got {value}")
     return value
+
+
+def add_search_options(p: argparse.ArgumentParser) -> None:
+    """The quality-size search's settings (``build``, ``profile``, ``demo``)."""
+    p.add_argument(
+        "--views",
+        type=_positive_int,
+        default=10,
+        help="training views sampled for quality (paper: 10)",
+    )
+    p.add_argument(
+        "--generations",
+        type=_positive_int,
+        default=20,
+        help="NSGA-II generation cap (paper: 20; stops earlier once the indicators settle)",
+    )
+    p.add_argument(
+        "--population", type=_positive_int, default=50, help="NSGA-II population (paper: 50)"
+    )
 
 
 def _bits(text: str) -> int:
@@ -135,6 +158,7 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument(
         "--no-serve", action="store_true", help="build and publish only; do not start the server"
     )
+    add_search_options(demo)
     demo.set_defaults(func=_demo)
 
     # -- data ---------------------------------------------------------------------------
@@ -310,21 +334,7 @@ def build_parser() -> argparse.ArgumentParser:
             help="write the profiling report (hypervolumes, variants, baseline, "
             "smallest variant at baseline quality) here too",
         )
-        p.add_argument(
-            "--views",
-            type=_positive_int,
-            default=10,
-            help="training views sampled for quality (paper: 10)",
-        )
-        p.add_argument(
-            "--generations",
-            type=_positive_int,
-            default=20,
-            help="NSGA-II generation cap (paper: 20; stops earlier once the indicators settle)",
-        )
-        p.add_argument(
-            "--population", type=_positive_int, default=50, help="NSGA-II population (paper: 50)"
-        )
+        add_search_options(p)
 
     build = sub.add_parser(
         "build",

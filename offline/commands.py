@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -22,8 +21,9 @@ from nerfhub.offline.progress import callback, progress_bar
 
 
 def default_home() -> Path:
-    env = os.environ.get("NERFHUB_HOME")
-    return Path(env).expanduser() if env else Path.home() / ".cache" / "nerfhub"
+    from nerfhub.offline.jax_cache import home
+
+    return home()
 
 
 def cmd_data_info(args: argparse.Namespace) -> int:
@@ -118,7 +118,12 @@ def cmd_demo(args: argparse.Namespace) -> int:
         prof = profile_stored(
             store,
             name,
-            ProfileConfig(search=SearchConfig(seed=config.seed)),
+            ProfileConfig(
+                search=SearchConfig(
+                    pop_size=args.population, max_generations=args.generations, seed=config.seed
+                ),
+                views=args.views,
+            ),
             progress=on_progress,
             provenance={"preset": preset_name, "dataset": str(args.data or "builtin")},
         )

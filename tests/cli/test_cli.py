@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import re
 import signal
 import socket
 import subprocess
@@ -190,8 +191,21 @@ def test_demo_builds_publishes_and_serves_the_builtin_scene(tmp_path: Path) -> N
     with socket.socket() as probe:
         probe.bind(("127.0.0.1", 0))
         port = probe.getsockname()[1]
+    # the README's command with a small search (the whole demo's NSGA-II, 20 generations
+    # of 50, was 211 of its ~300 s on 2 cores; the search itself is tested in test_profile)
+    search = ["--views", "3", "--generations", "3", "--population", "20"]
     proc = subprocess.Popen(
-        [sys.executable, "-m", "nerfhub", "demo", "--home", str(tmp_path), "--port", str(port)],
+        [
+            sys.executable,
+            "-m",
+            "nerfhub",
+            "demo",
+            "--home",
+            str(tmp_path),
+            "--port",
+            str(port),
+            *search,
+        ],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
@@ -219,6 +233,9 @@ def test_demo_builds_publishes_and_serves_the_builtin_scene(tmp_path: Path) -> N
     assert proc.returncode == 0, err[-2000:]
     assert f"http://127.0.0.1:{port}/?scene=builtin" in out
     assert "PSNR" in out
+    gens = [int(g) for g in re.findall(r"evaluated in (\d+) generations", out)]
+    assert len(gens) == 4, gens  # every width
+    assert max(gens) <= 3, gens  # with the search asked for
     assert (tmp_path / "store" / "catalogs" / "builtin.json").is_file()
     again = nerfhub("demo", "--home", tmp_path, "--no-serve")
     assert again.returncode == 0, again.stderr
