@@ -1,6 +1,6 @@
 # The two commands of the README's quick start are `make demo` and `make test`; each sets
 # up what it needs by itself (scripts/setup.sh is idempotent and quick when nothing changed).
-.PHONY: setup demo test lint typecheck unit bench bench-all bench-renderer bench-training bench-field bench-profile bench-negotiation bench-server bench-e2e clean
+.PHONY: setup demo test lint typecheck unit bench bench-all bench-renderer bench-training bench-texels bench-field bench-profile bench-negotiation bench-server bench-e2e clean
 
 VENV := .venv/bin
 
@@ -35,6 +35,9 @@ bench-renderer: setup
 
 bench-training: setup
 	$(VENV)/python benchmarks/bench_training.py
+
+bench-texels: setup
+	$(VENV)/python benchmarks/bench_texels.py
 
 bench-field: setup
 	$(VENV)/python benchmarks/bench_field.py --scene lego --compare adam
@@ -78,7 +81,7 @@ bench-e2e: setup $(STORES)/lego/catalogs/lego.json $(STORES)/fern/catalogs/fern.
 # `make bench-all` runs every benchmark (several hours on 2 cores)
 bench: bench-e2e
 
-bench-all: bench-renderer bench-training bench-field bench-profile bench-negotiation bench-server bench-e2e
+bench-all: bench-renderer bench-training bench-texels bench-field bench-profile bench-negotiation bench-server bench-e2e
 
 clean:
 	rm -rf .venv client/node_modules .pytest_cache .mypy_cache .ruff_cache
