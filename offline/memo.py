@@ -165,27 +165,56 @@ class VariantCosts:
         self, keys: Sequence[tuple[int, int, int, int, int]], threads: int = 2
     ) -> int:
         """``prefetch_textures`` for ``(BD, CF, CS, PNG-CL, layout)`` tuples."""
-        todo = {}
+        return self._prefetch(self._texture_todo(keys), threads)
+
+    def prefetch(self, knobs: Sequence[Knobs], threads: int = 2) -> int:
+        """Encode the textures and geometries of ``knobs`` the memo lacks, ``threads`` at a
+        time in one pool; returns how many encodes ran. Draco releases the GIL as libpng
+        does: fern's 272k-triangle mesh, 4 encodes in 2 threads 3.5 s against 6.3 s one by
+        one (2026-12-17), and geometry encodes were a third of a cold width-64 search."""
+        todo = self._texture_todo([(k.bd, k.cf, k.cs, k.png_cl, k.layout) for k in knobs])
+        for k in knobs:
+            key = self._geometry_key(k.qp, k.qt, k.draco_cl)
+            if key not in todo and not self.memo.has(key):
+                todo[key] = ("geo", k.qp, k.qt, k.draco_cl)
+        return self._prefetch(todo, threads)
+
+    def _texture_todo(
+        self, keys: Sequence[tuple[int, int, int, int, int]]
+    ) -> dict[str, tuple[Any, ...]]:
+        todo: dict[str, tuple[Any, ...]] = {}
         for args in keys:
             key = self._texture_key(*args)
             if key not in todo and not self.memo.has(key):
-                todo[key] = args
+                todo[key] = ("tex", *args)
+        return todo
+
+    def _encode(self, job: tuple[Any, ...]) -> int:
+        if job[0] == "tex":
+            return self._encode_textures(*job[1:])
+        return len(encode_geometry(self.rep.mesh, *job[1:]))
+
+    def _prefetch(self, todo: dict[str, tuple[Any, ...]], threads: int) -> int:
         if not todo:
             return 0
-        for bd, _, _, _, layout in todo.values():
-            self._atlas(layout, bd)  # built here, not raced for in the threads
+        for job in todo.values():
+            if job[0] == "tex":
+                self._atlas(job[5], job[1])  # built here, not raced for in the threads
         if threads <= 1 or len(todo) == 1:
-            sizes = [self._encode_textures(*a) for a in todo.values()]
+            sizes = [self._encode(job) for job in todo.values()]
         else:
             with ThreadPoolExecutor(max_workers=threads) as pool:
-                sizes = list(pool.map(lambda a: self._encode_textures(*a), todo.values()))
+                sizes = list(pool.map(self._encode, todo.values()))
         for key, size in zip(todo, sizes, strict=True):
             self.memo.put(key, size)
         return len(todo)
 
+    def _geometry_key(self, qp: int, qt: int, level: int) -> str:
+        return f"{self.prefix}/geo/{qp}/{qt}/{level}"
+
     def geometry_bytes(self, qp: int, qt: int, level: int) -> int:
         return self.memo.get_or(
-            f"{self.prefix}/geo/{qp}/{qt}/{level}",
+            self._geometry_key(qp, qt, level),
             lambda: len(encode_geometry(self.rep.mesh, qp, qt, level)),
         )
 
@@ -204,6 +233,21 @@ class VariantCosts:
             + self.mlp_bytes(k.width, k.bd)
         )
 
+    def _quality_key(self, width: int, bd: int, qp: int, qt: int) -> str:
+        return f"{self.prefix}/q/{width}/{bd}/{qp}/{qt}"
+
+    def prepare_quality(self, width: int, knobs: Sequence[Knobs], threads: int = 2) -> int:
+        """Pass 1 of the meshes whose quality scores among ``knobs`` the memo lacks, their
+        meshes decoded ``threads`` at a time (``QualityEvaluator.prepare``)."""
+        if self.quality_evaluator is None:
+            return 0
+        need = [
+            (k.qp, k.qt)
+            for k in knobs
+            if not self.memo.has(self._quality_key(width, k.bd, k.qp, k.qt))
+        ]
+        return self.quality_evaluator.prepare(list(dict.fromkeys(need)), threads)
+
     def quality(
         self, width: int, bd: int, qp: int, qt: int, *, with_ssim: bool = False
     ) -> QualityScore:
@@ -211,7 +255,7 @@ class VariantCosts:
 
         Without ``with_ssim`` the SSIMs may be None (an entry computed for the search);
         with it an entry that lacks them is scored again in full and replaced."""
-        key = f"{self.prefix}/q/{width}/{bd}/{qp}/{qt}"
+        key = self._quality_key(width, bd, qp, qt)
         value = self.memo.get(key)
         if value is None or (with_ssim and value.get("ssim") is None):
             if self.quality_evaluator is None:

@@ -152,15 +152,44 @@ class QualityEvaluator:
             return cached
         out = self._load(geometry)
         if out is None:
-            out = self._rasterize(geometry)
+            out = self._rasterize(self._mesh(geometry))
             self._save(geometry, out)
-        self._gbuffers[geometry] = out
-        while len(self._gbuffers) > self._cache_meshes:
-            self._gbuffers.popitem(last=False)
+        self._keep(geometry, out)
         return out
 
-    def _rasterize(self, geometry: tuple[int, int] | None) -> list[_GBuffer]:
-        mesh = self._mesh(geometry)
+    def prepare(self, geometries: Sequence[tuple[int, int] | None], threads: int = 2) -> int:
+        """Pass 1 of the ``geometries`` neither held nor on disk, their meshes decoded
+        ``threads`` at a time (Draco's encode and decode release the GIL; the
+        rasterizations stay one at a time, each already on numba's threads). The last
+        ``cache_meshes`` stay in memory, every one on disk when there is a G-buffer folder.
+        Returns how many were rasterized."""
+        todo = [
+            g
+            for g in dict.fromkeys(geometries)
+            if g not in self._gbuffers and not ((p := self._path(g)) is not None and p.exists())
+        ]
+        if len(todo) <= 1 or threads <= 1:
+            for g in todo:
+                self.gbuffers(g)
+            return len(todo)
+        from concurrent.futures import ThreadPoolExecutor
+
+        with ThreadPoolExecutor(max_workers=threads) as pool:
+            for a in range(0, len(todo), threads):  # a few meshes in memory at a time
+                chunk = todo[a : a + threads]
+                for g, mesh in zip(chunk, list(pool.map(self._mesh, chunk)), strict=True):
+                    out = self._rasterize(mesh)
+                    self._save(g, out)
+                    self._keep(g, out)
+        return len(todo)
+
+    def _keep(self, geometry: tuple[int, int] | None, gbuffers: list[_GBuffer]) -> None:
+        self._gbuffers[geometry] = gbuffers
+        self._gbuffers.move_to_end(geometry)
+        while len(self._gbuffers) > self._cache_meshes:
+            self._gbuffers.popitem(last=False)
+
+    def _rasterize(self, mesh: Mesh) -> list[_GBuffer]:
         s = SUPERSAMPLE
         out = []
         for cam in self.cameras:

@@ -64,12 +64,17 @@ class SearchConfig:
     #: DBSCAN neighbourhood (MB / dB) of the cluster-count indicator
     dbscan_eps: float = 1.0
     seed: int = 0
+    #: beyond the paper: after the search, the size-only knobs of the quality keys near
+    #: the front are set by coordinate descent (``polish``); 0 turns it off
+    polish_slack: float = 0.1
 
     def __post_init__(self) -> None:
         if self.pop_size < 4 or self.max_generations < 1 or self.patience < 1:
             raise InputError("NSGA-II needs pop_size >= 4, max_generations >= 1, patience >= 1")
         if not (0 <= self.rtol < 1) or self.dbscan_eps <= 0:
             raise InputError("rtol must be in [0, 1) and dbscan_eps > 0")
+        if not (0 <= self.polish_slack < 1):
+            raise InputError(f"polish_slack must be in [0, 1), got {self.polish_slack}")
 
 
 @dataclass
@@ -93,19 +98,34 @@ class Evaluated:
 
 
 def evaluate_batch(
-    width: int, rows: NDArray[np.int64], costs: VariantCosts, seen: Evaluated
+    width: int, rows: NDArray[np.int64], costs: VariantCosts, seen: Evaluated, threads: int = 2
 ) -> NDArray[np.float64]:
     """Objectives ``(size, −PSNR)`` of knob rows, evaluated in ``(QP, QT)`` order so that
-    each mesh is rasterized once per batch (``QualityEvaluator`` caches pass 1)."""
+    each mesh is rasterized once per batch (``QualityEvaluator`` caches pass 1).
+
+    The batch's encodes run first, ``threads`` at a time, and the meshes its new quality
+    scores need are decoded ``threads`` at a time just before their turn."""
     out = np.zeros((len(rows), 2))
     qi, ti = KNOB_ORDER.index("qp"), KNOB_ORDER.index("qt")
     knobs = [row_knobs(width, r) for r in rows]
-    costs.prefetch_textures([k for k in knobs if costs.implicit_supported or not k.implicit])
+    order = []
     for i in np.lexsort((rows[:, ti], rows[:, qi])):
-        k = knobs[i]
-        if k.implicit and not costs.implicit_supported:
+        if knobs[i].implicit and not costs.implicit_supported:
             out[i] = UNAVAILABLE  # qt 0 needs one texel per triangle: never chosen
-            continue
+        else:
+            order.append(int(i))
+    costs.prefetch([knobs[i] for i in order], threads)
+    groups: dict[tuple[int, int], list[Knobs]] = {}
+    for i in order:
+        groups.setdefault((knobs[i].qp, knobs[i].qt), []).append(knobs[i])
+    geometries = list(groups)
+    for i in order:
+        k = knobs[i]
+        g = geometries.index((k.qp, k.qt))
+        if k is groups[geometries[g]][0] and g % threads == 0:  # this pair's pass 1, at once
+            costs.prepare_quality(
+                width, [x for h in geometries[g : g + threads] for x in groups[h]], threads
+            )
         size = costs.size(k)
         score = costs.quality(width, k.bd, k.qp, k.qt)
         seen.add(k, size, score)
@@ -195,6 +215,8 @@ class SearchResult:
     seen: Evaluated
     history: list[Indicators]
     seconds: float
+    #: configurations ``polish`` added after the search (smaller ones of known quality)
+    polished: int = 0
 
     @property
     def generations(self) -> int:
@@ -231,7 +253,83 @@ def search_width(
         verbose=False,
         copy_termination=False,  # the termination reads `seen`, shared with the problem
     )
-    return SearchResult(width, seen, list(termination.history), time.perf_counter() - t0)
+    added = polish(width, costs, seen, config.polish_slack) if config.polish_slack > 0 else 0
+    return SearchResult(width, seen, list(termination.history), time.perf_counter() - t0, added)
+
+
+#: the knobs that change a variant's bytes but never its pixels (``offline/quality.py``)
+TEXTURE_ONLY = ("cf", "cs", "png_cl")
+
+
+def polish(width: int, costs: VariantCosts, seen: Evaluated, slack: float, threads: int = 2) -> int:
+    """Smaller configurations of the quality keys near the front, added to ``seen``.
+
+    Beyond the paper (§3.3 searches all knobs with NSGA-II alone): quality depends on
+    ``(width, BD, QP, QT)`` only, and size is a sum of a texture part over
+    ``(BD, CF, CS, PNG-CL, layout)`` and a geometry part over ``(QP, QT, Draco-CL)``
+    (the exact front's separability, below). NSGA-II finds the quality keys well but
+    leaves bytes on the size-only knobs: on the CI scene's width 48 its smallest variant
+    was 45.5 kB where the same key takes 42.7 kB, 9 % of the exact hypervolume. So, for
+    every quality key whose best seen size cut by ``slack`` would be non-dominated, the
+    texture knobs of its ``(BD, layout)`` are set by coordinate descent (from the
+    smallest seen, each knob over its whole range, until no knob improves) and every
+    Draco level is tried. Each configuration found smaller than the key's best is added,
+    with the key's memoized quality: no rendering, only encodes, ``threads`` at a time.
+    Returns how many were added."""
+    best: dict[tuple[int, int, int], tuple[int, Knobs, QualityScore]] = {}
+    for k, size, score in zip(seen.knobs, seen.sizes, seen.scores, strict=True):
+        key = (k.bd, k.qp, k.qt)
+        if key not in best or size < best[key][0]:
+            best[key] = (size, k, score)
+    if not best:
+        return 0
+    pts = seen.points()
+    front = pts[front_indices(pts)]
+    near = []
+    for key, (size, _, score) in best.items():
+        s, q = (1.0 - slack) * size, score.psnr_db
+        if not np.any(
+            (front[:, 0] <= s) & (front[:, 1] >= q) & ((front[:, 0] < s) | (front[:, 1] > q))
+        ):
+            near.append(key)
+    levels = knob_values("draco_cl")
+
+    def layouts(qt: int) -> set[int]:
+        return {Knobs(width, 8, 0, 0, 0, 6, qt, cl).layout for cl in levels}
+
+    # texture knobs per (BD, layout), by coordinate descent from the smallest seen
+    tex: dict[tuple[int, int], tuple[int, int, int]] = {}
+    for bd, layout in sorted({(key[0], lay) for key in near for lay in layouts(key[2])}):
+        mine = [k for k in seen.knobs if k.bd == bd and k.layout == layout]
+        costs.prefetch_texture_keys([k.texture_key for k in mine], threads)
+        cur = min(
+            ((k.cf, k.cs, k.png_cl) for k in mine),
+            key=lambda t: costs.texture_bytes(bd, *t, layout),
+            default=(0, 0, 9),
+        )
+        changed = True
+        while changed:
+            changed = False
+            for i, name in enumerate(TEXTURE_ONLY):
+                cands = [(*cur[:i], v, *cur[i + 1 :]) for v in knob_values(name)]
+                costs.prefetch_texture_keys([(bd, *c, layout) for c in cands], threads)
+                pick = min(cands, key=lambda t: (costs.texture_bytes(bd, *t, layout), t))
+                if costs.texture_bytes(bd, *pick, layout) < costs.texture_bytes(bd, *cur, layout):
+                    cur, changed = pick, True
+        tex[(bd, layout)] = cur
+    # every Draco level of each near key, with its layout's texture knobs
+    added = 0
+    for bd, qp, qt in sorted(near):
+        cands = []
+        for cl in levels:
+            k0 = Knobs(width, bd, 0, 0, 0, qp, qt, cl)
+            cands.append(Knobs(width, bd, *tex[(bd, k0.layout)], qp, qt, cl))
+        costs.prefetch(cands, threads)
+        size, k = min(((costs.size(k), k) for k in cands), key=lambda t: (t[0], t[1].id))
+        if size < best[(bd, qp, qt)][0]:
+            seen.add(k, size, best[(bd, qp, qt)][2])
+            added += 1
+    return added
 
 
 # -- the exact front ----------------------------------------------------------------------

@@ -98,10 +98,9 @@ def test_nsga2_reaches_the_exact_hypervolume(published: dict) -> None:
         # byte noise; compare where the exact front spans a real size range below it.
         smallest = min(p["size_bytes"] for p in r["exact_front"]) if r["exact_front"] else base
         if smallest <= 0.8 * base:
-            # 0.95 held for the model of e605697; the model of 0a3216e (texel prior's gradient
-            # by hand: float-level differences, another toy model) reached 0.908 at w48 in 20
-            # generations of 50, so the bar is 0.9 per width (issue 7 notes, session 9)
-            assert r["hypervolume_ratio"] >= 0.90, (w, r["hypervolume_ratio"])
+            # issue 4: >= 0.95. NSGA-II alone reached 0.908 at w48 on this model (its smallest
+            # variant 45.5 kB where the exact front's is 42.7 kB); with ``polish`` 0.997
+            assert r["hypervolume_ratio"] >= 0.95, (w, r["hypervolume_ratio"])
             compared += 1
     assert compared >= 1
 
@@ -311,3 +310,59 @@ def test_prefetched_texture_sizes_are_the_one_by_one_ones(
     for k in knobs:
         args = (k.bd, k.cf, k.cs, k.png_cl, k.layout)
         assert fast.texture_bytes(*args) == slow.texture_bytes(*args)
+
+
+def test_prefetched_geometry_sizes_are_the_one_by_one_ones(
+    model: Representation, tmp_path: Path
+) -> None:
+    knobs = [Knobs(16, 8, 0, 0, 9, qp, 12, cl) for qp, cl in ((8, 0), (11, 6), (14, 3))]
+    fast = VariantCosts(model, Memo(tmp_path / "a"))
+    slow = VariantCosts(model, Memo(tmp_path / "b"))
+    assert fast.prefetch(knobs + knobs[:1]) == 3 + 1  # three geometries, one texture
+    assert fast.prefetch(knobs) == 0
+    for k in knobs:
+        assert fast.size(k) == slow.size(k)
+
+
+def test_prepared_gbuffers_are_the_one_by_one_ones(model: Representation, tmp_path: Path) -> None:
+    cams = [f.camera for f in model.frames_of("train")][:2]
+    refs = reference_images(model, cams)
+    ev = QualityEvaluator(model, cams, refs, gbuffer_dir=tmp_path / "gb")
+    geoms = [(9, 11), (12, 12), (14, 10)]
+    assert ev.prepare([*geoms, (9, 11)]) == 3
+    assert ev.rasterizations == 3
+    assert ev.prepare(geoms) == 0  # held, and on disk
+    one = QualityEvaluator(model, cams, refs)
+    for g in geoms:
+        for a, b in zip(ev.images(16, 4, g), one.images(16, 4, g), strict=True):
+            np.testing.assert_array_equal(a, b)
+    assert ev.rasterizations == 3
+
+
+def test_polish_finds_the_smallest_configuration_of_a_known_quality(
+    model: Representation, tmp_path: Path
+) -> None:
+    from nerfhub.offline.search import KNOB_VALUES, Evaluated, polish
+
+    cams = [f.camera for f in model.frames_of("train")][:2]
+    ev = QualityEvaluator(model, cams, reference_images(model, cams))
+    costs = VariantCosts(model, Memo(tmp_path / "m"), ev)
+    w = model.widths[0]
+    seen = Evaluated()
+    # one key (BD 2, QP 9, QT 11) seen only with costly texture settings (no filter,
+    # no compression) and the fastest Draco level
+    k = Knobs(w, 2, 0, 0, 0, 9, 11, 0)
+    seen.add(k, costs.size(k), costs.quality(w, 2, 9, 11))
+    before = costs.quality_computed
+    assert polish(w, costs, seen, slack=0.1) == 1
+    assert costs.quality_computed == before  # no rendering: the key's quality is known
+    new, size = seen.knobs[-1], seen.sizes[-1]
+    assert (new.bd, new.qp, new.qt) == (2, 9, 11)
+    assert seen.scores[-1] == seen.scores[0]
+    assert size < seen.sizes[0]
+    assert size == costs.size(new)
+    # a coordinate-wise minimum: no single size-only knob makes it smaller
+    for name in ("cf", "cs", "png_cl", "draco_cl"):
+        for v in KNOB_VALUES[name]:
+            assert costs.size(replace(new, **{name: v})) >= size, (name, v)
+    assert polish(w, costs, seen, slack=0.1) == 0  # nothing left to gain
