@@ -257,10 +257,6 @@ def search_width(
     return SearchResult(width, seen, list(termination.history), time.perf_counter() - t0, added)
 
 
-#: the knobs that change a variant's bytes but never its pixels (``offline/quality.py``)
-TEXTURE_ONLY = ("cf", "cs", "png_cl")
-
-
 def polish(width: int, costs: VariantCosts, seen: Evaluated, slack: float, threads: int = 2) -> int:
     """Smaller configurations of the quality keys near the front, added to ``seen``.
 
@@ -269,13 +265,17 @@ def polish(width: int, costs: VariantCosts, seen: Evaluated, slack: float, threa
     ``(BD, CF, CS, PNG-CL, layout)`` and a geometry part over ``(QP, QT, Draco-CL)``
     (the exact front's separability, below). NSGA-II finds the quality keys well but
     leaves bytes on the size-only knobs: on the CI scene's width 48 its smallest variant
-    was 45.5 kB where the same key takes 42.7 kB, 9 % of the exact hypervolume. So, for
-    every quality key whose best seen size cut by ``slack`` would be non-dominated, the
-    texture knobs of its ``(BD, layout)`` are set by coordinate descent (from the
-    smallest seen, each knob over its whole range, until no knob improves) and every
-    Draco level is tried. Each configuration found smaller than the key's best is added,
-    with the key's memoized quality: no rendering, only encodes, ``threads`` at a time.
-    Returns how many were added."""
+    was 45.5 kB where the same key takes 42.7 kB, 9 % of the exact hypervolume.
+
+    For every quality key whose best seen size cut by ``slack`` would be non-dominated:
+    (1) its parts are recombined from what the search encoded — the smallest texture seen
+    for its ``(BD, layout)`` with each Draco level seen for its ``(QP, QT)`` (memo reads
+    only); (2) for the ``(BD, layout)`` of the keys then on the front, every PNG filter
+    is tried with the smallest texture's strategy and level (≤ 10 texture encodes each,
+    ``threads`` at a time), and (1) is repeated. A configuration smaller than its key's
+    best is added with the key's memoized quality: no rendering. A full coordinate
+    descent over all four size-only knobs found no more on the CI scene and cost fern's
+    width-64 search 309 s of texture encodes. Returns how many were added."""
     best: dict[tuple[int, int, int], tuple[int, Knobs, QualityScore]] = {}
     for k, size, score in zip(seen.knobs, seen.sizes, seen.scores, strict=True):
         key = (k.bd, k.qp, k.qt)
@@ -292,44 +292,50 @@ def polish(width: int, costs: VariantCosts, seen: Evaluated, slack: float, threa
             (front[:, 0] <= s) & (front[:, 1] >= q) & ((front[:, 0] < s) | (front[:, 1] > q))
         ):
             near.append(key)
-    levels = knob_values("draco_cl")
+    near.sort()
+    # what the search encoded: texture knobs per (BD, layout), Draco levels per (QP, QT)
+    textures: dict[tuple[int, int], set[tuple[int, int, int]]] = {}
+    levels: dict[tuple[int, int], set[int]] = {}
+    for k in seen.knobs:
+        textures.setdefault((k.bd, k.layout), set()).add((k.cf, k.cs, k.png_cl))
+        levels.setdefault((k.qp, k.qt), set()).add(k.draco_cl)
 
-    def layouts(qt: int) -> set[int]:
-        return {Knobs(width, 8, 0, 0, 0, 6, qt, cl).layout for cl in levels}
+    def smallest_texture(bd: int, layout: int) -> tuple[int, int, int] | None:
+        opts = textures.get((bd, layout))
+        if not opts:
+            return None
+        return min(opts, key=lambda t: (costs.texture_bytes(bd, *t, layout), t))
 
-    # texture knobs per (BD, layout), by coordinate descent from the smallest seen
-    tex: dict[tuple[int, int], tuple[int, int, int]] = {}
-    for bd, layout in sorted({(key[0], lay) for key in near for lay in layouts(key[2])}):
-        mine = [k for k in seen.knobs if k.bd == bd and k.layout == layout]
-        costs.prefetch_texture_keys([k.texture_key for k in mine], threads)
-        cur = min(
-            ((k.cf, k.cs, k.png_cl) for k in mine),
-            key=lambda t: costs.texture_bytes(bd, *t, layout),
-            default=(0, 0, 9),
-        )
-        changed = True
-        while changed:
-            changed = False
-            for i, name in enumerate(TEXTURE_ONLY):
-                cands = [(*cur[:i], v, *cur[i + 1 :]) for v in knob_values(name)]
-                costs.prefetch_texture_keys([(bd, *c, layout) for c in cands], threads)
-                pick = min(cands, key=lambda t: (costs.texture_bytes(bd, *t, layout), t))
-                if costs.texture_bytes(bd, *pick, layout) < costs.texture_bytes(bd, *cur, layout):
-                    cur, changed = pick, True
-        tex[(bd, layout)] = cur
-    # every Draco level of each near key, with its layout's texture knobs
-    added = 0
-    for bd, qp, qt in sorted(near):
-        cands = []
-        for cl in levels:
-            k0 = Knobs(width, bd, 0, 0, 0, qp, qt, cl)
-            cands.append(Knobs(width, bd, *tex[(bd, k0.layout)], qp, qt, cl))
-        costs.prefetch(cands, threads)
-        size, k = min(((costs.size(k), k) for k in cands), key=lambda t: (t[0], t[1].id))
-        if size < best[(bd, qp, qt)][0]:
-            seen.add(k, size, best[(bd, qp, qt)][2])
-            added += 1
-    return added
+    def recombine() -> int:
+        added = 0
+        for bd, qp, qt in near:
+            cands = []
+            for cl in sorted(levels[(qp, qt)]):
+                layout = Knobs(width, bd, 0, 0, 0, qp, qt, cl).layout
+                tex = smallest_texture(bd, layout)
+                if tex is not None:
+                    cands.append(Knobs(width, bd, *tex, qp, qt, cl))
+            if not cands:
+                continue
+            size, k = min(((costs.size(k), k) for k in cands), key=lambda t: (t[0], t[1].id))
+            if size < best[(bd, qp, qt)][0]:
+                best[(bd, qp, qt)] = (size, k, best[(bd, qp, qt)][2])
+                seen.add(k, size, best[(bd, qp, qt)][2])
+                added += 1
+        return added
+
+    added = recombine()
+    pts = seen.points()
+    on_front = sorted({(seen.knobs[i].bd, seen.knobs[i].layout) for i in front_indices(pts)})
+    trials = []
+    for bd, layout in on_front:
+        tex = smallest_texture(bd, layout)
+        if tex is not None:
+            trials += [(bd, cf, tex[1], tex[2], layout) for cf in knob_values("cf")]
+    costs.prefetch_texture_keys(trials, threads)
+    for bd, cf, cs, cl, layout in trials:
+        textures[(bd, layout)].add((cf, cs, cl))
+    return added + recombine()
 
 
 # -- the exact front ----------------------------------------------------------------------

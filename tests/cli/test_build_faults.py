@@ -31,7 +31,7 @@ import pytest
 from nerfhub.cache.catalog import Catalogs, check_blobs_present
 from nerfhub.cache.store import BlobStore
 from nerfhub.offline.presets import preset
-from tests.offline.training_fixtures import small_config, small_scene
+from tests.offline.training_fixtures import shared_small_training, small_config
 
 pytestmark = pytest.mark.slow
 
@@ -56,7 +56,8 @@ def _overrides() -> list[str]:
 
 @pytest.fixture(scope="module")
 def data(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    return small_scene(tmp_path_factory.mktemp("data"))
+    """The small scene of the offline tests, whose training the session shares."""
+    return shared_small_training(tmp_path_factory)[0]
 
 
 def _command(data: Path, store: Path, *extra: str) -> list[str]:
@@ -145,8 +146,15 @@ def _trained_copy(reference: Path, store: Path) -> None:
 
 @pytest.fixture(scope="module")
 def reference(data: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The uninterrupted build. Its training is the session's shared one (``train_scene``
+    with ``small_config()`` in a test process, the same settings as ``_overrides``): the
+    build finds it trained with the same stage fingerprints and profiles it, so every
+    catalog compared with this one also shows that ``nerfhub build`` trains what
+    ``train_scene`` trains (one training of this scene less, ~70 s of the suite)."""
     store = tmp_path_factory.mktemp("reference") / "store"
+    shutil.copytree(shared_small_training(tmp_path_factory)[1], store / "work" / NAME / "train")
     _build(data, store, "--workers", "1")
+    assert "already trained" in (store.parent / f"{store.name}.log").read_text()
     return store
 
 

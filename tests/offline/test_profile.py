@@ -339,7 +339,7 @@ def test_prepared_gbuffers_are_the_one_by_one_ones(model: Representation, tmp_pa
     assert ev.rasterizations == 3
 
 
-def test_polish_finds_the_smallest_configuration_of_a_known_quality(
+def test_polish_recombines_the_encoded_parts_and_tries_every_filter(
     model: Representation, tmp_path: Path
 ) -> None:
     from nerfhub.offline.search import KNOB_VALUES, Evaluated, polish
@@ -349,20 +349,25 @@ def test_polish_finds_the_smallest_configuration_of_a_known_quality(
     costs = VariantCosts(model, Memo(tmp_path / "m"), ev)
     w = model.widths[0]
     seen = Evaluated()
-    # one key (BD 2, QP 9, QT 11) seen only with costly texture settings (no filter,
-    # no compression) and the fastest Draco level
-    k = Knobs(w, 2, 0, 0, 0, 9, 11, 0)
-    seen.add(k, costs.size(k), costs.quality(w, 2, 9, 11))
-    before = costs.quality_computed
-    assert polish(w, costs, seen, slack=0.1) == 1
-    assert costs.quality_computed == before  # no rendering: the key's quality is known
-    new, size = seen.knobs[-1], seen.sizes[-1]
-    assert (new.bd, new.qp, new.qt) == (2, 9, 11)
-    assert seen.scores[-1] == seen.scores[0]
-    assert size < seen.sizes[0]
-    assert size == costs.size(new)
-    # a coordinate-wise minimum: no single size-only knob makes it smaller
-    for name in ("cf", "cs", "png_cl", "draco_cl"):
-        for v in KNOB_VALUES[name]:
-            assert costs.size(replace(new, **{name: v})) >= size, (name, v)
-    assert polish(w, costs, seen, slack=0.1) == 0  # nothing left to gain
+    # key A (BD 2, QP 9, QT 11) seen only with an uncompressed texture; key B with zlib 9
+    a = Knobs(w, 2, 0, 0, 0, 9, 11, 0)
+    b = Knobs(w, 2, 5, 1, 9, 12, 12, 6)
+    for k in (a, b):
+        seen.add(k, costs.size(k), costs.quality(w, k.bd, k.qp, k.qt))
+    before, n = costs.quality_computed, len(seen)
+    assert polish(w, costs, seen, slack=0.9) >= 1
+    assert costs.quality_computed == before  # no rendering: the keys' qualities are known
+    for k, size, score in zip(seen.knobs[n:], seen.sizes[n:], seen.scores[n:], strict=True):
+        old = 0 if (k.bd, k.qp, k.qt) == (2, 9, 11) else 1
+        assert (k.bd, k.qp, k.qt) == (seen.knobs[old].bd, seen.knobs[old].qp, seen.knobs[old].qt)
+        assert score == seen.scores[old]
+        assert size == costs.size(k)
+        assert size < seen.sizes[old]
+    new_a = min(
+        (i for i in range(n, len(seen)) if seen.knobs[i].qp == 9), key=lambda i: seen.sizes[i]
+    )
+    k = seen.knobs[new_a]
+    assert (k.cs, k.png_cl, k.draco_cl) == (1, 9, 0)  # B's texture settings, A's own level
+    for v in KNOB_VALUES["cf"]:  # every PNG filter was tried
+        assert costs.size(replace(k, cf=v)) >= seen.sizes[new_a], v
+    assert polish(w, costs, seen, slack=0.9) == 0  # nothing left to gain
