@@ -1,6 +1,6 @@
 # The two commands of the README's quick start are `make demo` and `make test`; each sets
 # up what it needs by itself (scripts/setup.sh is idempotent and quick when nothing changed).
-.PHONY: setup demo test lint typecheck unit bench bench-all bench-renderer bench-training bench-texels bench-field bench-profile bench-negotiation bench-server bench-e2e clean
+.PHONY: setup demo test lint typecheck unit bench bench-all bench-renderer bench-training bench-texels bench-search bench-field bench-profile bench-negotiation bench-server bench-e2e clean
 
 VENV := .venv/bin
 
@@ -38,6 +38,11 @@ bench-training: setup
 
 bench-texels: setup
 	$(VENV)/python benchmarks/bench_texels.py
+
+# one width's cold NSGA-II search under cProfile, on a scene `make bench` trained
+TRAIN ?= benchmarks/stores/fern/work/fern/train
+bench-search: setup
+	$(VENV)/python benchmarks/bench_search.py --train $(TRAIN)
 
 bench-field: setup
 	$(VENV)/python benchmarks/bench_field.py --scene lego --compare adam

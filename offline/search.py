@@ -304,7 +304,7 @@ def polish(width: int, costs: VariantCosts, seen: Evaluated, slack: float, threa
         opts = textures.get((bd, layout))
         if not opts:
             return None
-        return min(opts, key=lambda t: (costs.texture_bytes(bd, *t, layout), t))
+        return min(opts, key=lambda t: (costs.texture_bytes(bd, t[0], t[1], t[2], layout), t))
 
     def recombine() -> int:
         added = 0

@@ -1,0 +1,95 @@
+"""Where one width's cold NSGA-II search spends its time (issue #7's hour: profiling).
+
+Run: ``.venv/bin/python benchmarks/bench_search.py --train DIR [--width 64]
+[--generations 4] [--views 10] [--polish-slack 0.1] [--top 30]``, where ``DIR`` is a
+scene's trained folder (``STORE/work/NAME/train``, holding ``model/`` and ``baseline/``).
+
+It scores the baseline as ``nerfhub profile`` does (for the hypervolume's reference
+size), then runs ``search_width`` on a fresh memo and G-buffer folder under cProfile, and
+prints the wall time, the counts (configurations, rasterized meshes, quality scores) and
+the costliest functions by own time and by cumulative time. Nothing is written outside a
+temporary folder, which is removed at the end.
+
+Measured 2026-12-17 on fern (bench store of 0a3216e, 272,784 triangles), width 64, 4
+generations, 2 cores, nothing else running: 467 s before and 382 s after a generation's
+Draco encodes moved into threads beside its PNGs and pass 1's meshes were decoded two at a
+time; the polish step in that 382 s: 18.5 s.
+"""
+
+from __future__ import annotations
+
+import argparse
+import cProfile
+import pstats
+import shutil
+import sys
+import tempfile
+import time
+from dataclasses import replace
+from pathlib import Path
+
+from nerfhub.errors import InputError
+from nerfhub.offline.encode import baseline_knobs
+from nerfhub.offline.profile import _Context, _Spec, load_ground_truth
+from nerfhub.offline.quality import reference_images, sample_views
+from nerfhub.offline.representation import Representation
+from nerfhub.offline.search import SearchConfig, search_width
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--train", type=Path, required=True, help="STORE/work/NAME/train")
+    ap.add_argument("--width", type=int, default=64)
+    ap.add_argument("--generations", type=int, default=4)
+    ap.add_argument("--views", type=int, default=10)
+    ap.add_argument("--polish-slack", type=float, default=SearchConfig().polish_slack)
+    ap.add_argument("--top", type=int, default=30)
+    args = ap.parse_args(argv)
+    model_dir, base_dir = args.train / "model", args.train / "baseline"
+    try:
+        model = Representation.load(model_dir)
+    except InputError as exc:
+        print(f"bench_search: {exc}", file=sys.stderr)
+        return 2
+    tmp = Path(tempfile.mkdtemp(prefix="bench-search-"))
+    try:
+        if args.width not in model.widths:
+            print(f"width {args.width} is not one of the model's {model.widths}", file=sys.stderr)
+            return 2
+        frames = model.frames_of("train")
+        views = sample_views([f.camera for f in frames], args.views, 0)
+        cams = [frames[i].camera for i in views]
+        refs = reference_images(model, cams)
+        gt = load_ground_truth(model, views)
+        has_base = base_dir.is_dir()
+        spec = _Spec(str(model_dir), str(base_dir) if has_base else None, cams, refs, gt, str(tmp))
+        ctx = _Context(spec)
+        bc = ctx.baseline_costs or ctx.costs
+        ref_size = float(bc.size(baseline_knobs(bc.rep.widths[0])))
+        config = replace(
+            SearchConfig(), max_generations=args.generations, polish_slack=args.polish_slack
+        )
+        prof = cProfile.Profile()
+        t0 = time.perf_counter()
+        prof.enable()
+        res = search_width(args.width, ctx.costs, ref_size, config)
+        prof.disable()
+        wall = time.perf_counter() - t0
+        ev = ctx.costs.quality_evaluator
+        print(
+            f"width {args.width}, {res.generations} generations: {wall:.1f} s; "
+            f"{len(res.seen)} configurations ({res.polished} from polish), "
+            f"{ev.rasterizations if ev else 0} meshes rasterized, "
+            f"{ctx.costs.quality_computed} quality scores; {model.mesh.n_faces:,} triangles"
+        )
+        stats = pstats.Stats(prof)
+        stats.sort_stats("tottime").print_stats(args.top)
+        stats.sort_stats("cumulative").print_stats(args.top)
+        ctx.memo.close()
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
