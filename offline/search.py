@@ -64,8 +64,9 @@ class SearchConfig:
     #: DBSCAN neighbourhood (MB / dB) of the cluster-count indicator
     dbscan_eps: float = 1.0
     seed: int = 0
-    #: beyond the paper: after the search, the size-only knobs of the quality keys near
-    #: the front are set by coordinate descent (``polish``); 0 turns it off
+    #: beyond the paper: after the search, the quality keys whose best size cut by this
+    #: fraction would be non-dominated get smaller encodings of the same pixels
+    #: (``polish``); 0 is the paper's search alone
     polish_slack: float = 0.1
 
     def __post_init__(self) -> None:
