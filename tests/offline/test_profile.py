@@ -160,7 +160,8 @@ def test_report_has_the_issue_fields(store: Path, published: dict) -> None:
 
 def test_interrupted_profile_resumes_from_its_memo(store: Path, tmp_path: Path) -> None:
     work = scene_work(store, "small") / "train"
-    cfg = replace(SMALL, search=replace(SMALL.search, max_generations=4, seed=7))
+    # three profiles of the scene: a small population (the search itself is tested above)
+    cfg = replace(SMALL, search=replace(SMALL.search, max_generations=4, pop_size=20, seed=7))
     calls = 0
 
     def interrupt(what: str, done: int, total: int) -> None:
@@ -197,7 +198,7 @@ def test_cli_rejects_a_bad_scene_name(tmp_path: Path, capsys: pytest.CaptureFixt
 
 def test_parallel_width_workers_give_the_in_process_result(store: Path, tmp_path: Path) -> None:
     work = scene_work(store, "small") / "train"
-    cfg = replace(SMALL, search=replace(SMALL.search, max_generations=2, seed=3))
+    cfg = replace(SMALL, search=replace(SMALL.search, max_generations=2, pop_size=20, seed=3))
     one = profile_scene(work / "model", work / "baseline", tmp_path / "a", cfg, log=lambda _: None)
     two = profile_scene(
         work / "model",
