@@ -40,9 +40,9 @@ bench-texels: setup
 	$(VENV)/python benchmarks/bench_texels.py
 
 # one width's cold NSGA-II search under cProfile, on a scene `make bench` trained
-TRAIN ?= benchmarks/stores/fern/work/fern/train
+SCENE ?= fern
 bench-search: setup
-	$(VENV)/python benchmarks/bench_search.py --train $(TRAIN)
+	$(VENV)/python benchmarks/bench_search.py --store benchmarks/stores/$(SCENE) --name $(SCENE)
 
 bench-field: setup
 	$(VENV)/python benchmarks/bench_field.py --scene lego --compare adam

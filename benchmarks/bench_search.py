@@ -1,8 +1,8 @@
 """Where one width's cold NSGA-II search spends its time (issue #7's hour: profiling).
 
-Run: ``.venv/bin/python benchmarks/bench_search.py --train DIR [--width 64]
-[--generations 4] [--views 10] [--polish-slack 0.1] [--top 30]``, where ``DIR`` is a
-scene's trained folder (``STORE/work/NAME/train``, holding ``model/`` and ``baseline/``).
+Run: ``.venv/bin/python benchmarks/bench_search.py --store STORE --name NAME [--width 64]
+[--generations 4] [--views 10] [--polish-slack 0.1] [--top 30]`` on a scene of STORE that
+``nerfhub build`` trained (its model and baseline).
 
 It scores the baseline as ``nerfhub profile`` does (for the hypervolume's reference
 size), then runs ``search_width`` on a fresh memo and G-buffer folder under cProfile, and
@@ -29,6 +29,7 @@ from dataclasses import replace
 from pathlib import Path
 
 from nerfhub.errors import InputError
+from nerfhub.offline.build import scene_work
 from nerfhub.offline.encode import baseline_knobs
 from nerfhub.offline.profile import _Context, _Spec, load_ground_truth
 from nerfhub.offline.quality import reference_images, sample_views
@@ -38,15 +39,17 @@ from nerfhub.offline.search import SearchConfig, search_width
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--train", type=Path, required=True, help="STORE/work/NAME/train")
+    ap.add_argument("--store", type=Path, required=True, help="the store the scene was built in")
+    ap.add_argument("--name", required=True, help="the scene's name in the store")
     ap.add_argument("--width", type=int, default=64)
     ap.add_argument("--generations", type=int, default=4)
     ap.add_argument("--views", type=int, default=10)
     ap.add_argument("--polish-slack", type=float, default=SearchConfig().polish_slack)
     ap.add_argument("--top", type=int, default=30)
     args = ap.parse_args(argv)
-    model_dir, base_dir = args.train / "model", args.train / "baseline"
     try:
+        train = scene_work(args.store, args.name) / "train"
+        model_dir, base_dir = train / "model", train / "baseline"
         model = Representation.load(model_dir)
     except InputError as exc:
         print(f"bench_search: {exc}", file=sys.stderr)

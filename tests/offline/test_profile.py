@@ -213,12 +213,17 @@ def test_parallel_width_workers_give_the_in_process_result(store: Path, tmp_path
         ]
 
 
+def _scored_costs(model: Representation, memo: Path) -> tuple[VariantCosts, QualityEvaluator]:
+    """Sizes and qualities of ``model``'s variants on two training views, memoized in ``memo``."""
+    cams = [f.camera for f in model.frames_of("train")][:2]
+    ev = QualityEvaluator(model, cams, reference_images(model, cams))
+    return VariantCosts(model, Memo(memo), ev), ev
+
+
 def test_ssim_is_scored_only_when_asked_for_and_then_kept(
     model: Representation, tmp_path: Path
 ) -> None:
-    cams = [f.camera for f in model.frames_of("train")][:2]
-    ev = QualityEvaluator(model, cams, reference_images(model, cams))
-    costs = VariantCosts(model, Memo(tmp_path / "memo"), ev)
+    costs, ev = _scored_costs(model, tmp_path / "memo")
     w = model.widths[0]
     full = ev.score(w, 3, (10, 12))
     fast = costs.quality(w, 3, 10, 12)
@@ -345,9 +350,7 @@ def test_polish_recombines_the_encoded_parts_and_tries_every_filter(
 ) -> None:
     from nerfhub.offline.search import KNOB_VALUES, Evaluated, polish
 
-    cams = [f.camera for f in model.frames_of("train")][:2]
-    ev = QualityEvaluator(model, cams, reference_images(model, cams))
-    costs = VariantCosts(model, Memo(tmp_path / "m"), ev)
+    costs, _ = _scored_costs(model, tmp_path / "m")
     w = model.widths[0]
     seen = Evaluated()
     # key A (BD 2, QP 9, QT 11) seen only with an uncompressed texture; key B with zlib 9
