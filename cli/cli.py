@@ -95,6 +95,32 @@ def _bits(text: str) -> int:
     return value
 
 
+def add_training_options(p: argparse.ArgumentParser, preset_help: str) -> None:
+    """The training recipe's settings (``train``, ``build``, ``demo``): --preset, --seed,
+    --no-baseline and the repeatable --set (offline/presets.py ``training_config``)."""
+    p.add_argument(
+        "--preset",
+        default=None,
+        choices=("tiny", "default", "paper"),
+        help=preset_help,
+    )
+    p.add_argument("--seed", type=int, default=None, help="seed of every stage")
+    p.add_argument(
+        "--no-baseline",
+        action="store_true",
+        help="skip the baseline model (the profile then compares against the model's "
+        "narrowest width at the baseline encoding)",
+    )
+    p.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="NAME=VALUE",
+        dest="overrides",
+        help="override one training setting, e.g. --set field.fine_steps=3000 (repeatable)",
+    )
+
+
 def _settings_help() -> str:
     # kept literal so that `nerfhub --help` never imports the offline pipeline
     return (
@@ -132,6 +158,7 @@ def build_parser() -> argparse.ArgumentParser:
             "published, resumed when interrupted), then serve the store and print the "
             "viewer's URL.\nNeeds no network and no shared data."
         ),
+        epilog="Settings for --set (SECTION.FIELD=VALUE):\n" + _settings_help(),
         formatter_class=fmt,
     )
     demo.add_argument(
@@ -147,11 +174,8 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="DATA_DIR",
         help="build this dataset (Blender or LLFF layout) instead of the built-in scene",
     )
-    demo.add_argument(
-        "--preset",
-        choices=("tiny", "default", "paper"),
-        default=None,
-        help="training preset (default: tiny for the built-in scene, default for --data)",
+    add_training_options(
+        demo, "training preset (default: tiny for the built-in scene, default for --data)"
     )
     demo.add_argument("--host", default="127.0.0.1", help="listen address (default 127.0.0.1)")
     demo.add_argument("--port", type=int, default=8080, help="listen port (default 8080)")
@@ -263,21 +287,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     train.add_argument("data_dir", type=Path, metavar="DATA_DIR")
     train.add_argument("--out", type=Path, required=True, metavar="DIR")
-    train.add_argument(
-        "--preset",
-        default="default",
-        choices=("tiny", "default", "paper"),
-        help="tiny: built-in scene, minutes; default: CPU, 200x200 / 252x189; paper: GPU",
-    )
-    train.add_argument("--seed", type=int, default=None, help="seed of every stage")
-    train.add_argument("--no-baseline", action="store_true", help="skip the baseline model")
-    train.add_argument(
-        "--set",
-        action="append",
-        default=[],
-        metavar="NAME=VALUE",
-        dest="overrides",
-        help="override one setting, e.g. --set field.fine_steps=3000 (repeatable)",
+    add_training_options(
+        train,
+        "tiny: built-in scene, minutes; default: CPU, 200x200 / 252x189 (the default); paper: GPU",
     )
     train.add_argument(
         "--restart",
@@ -352,27 +364,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     build.add_argument("data_dir", type=Path, metavar="DATA_DIR")
     add_profile_options(build)
-    build.add_argument(
-        "--preset",
-        default="default",
-        choices=("tiny", "default", "paper"),
-        help="training preset (see `nerfhub train --help`)",
-    )
-    build.add_argument("--seed", type=int, default=None, help="seed of every stage")
-    build.add_argument(
-        "--no-baseline",
-        action="store_true",
-        help="skip the baseline model (the profile then compares against the "
-        "model's narrowest width at the baseline encoding)",
-    )
-    build.add_argument(
-        "--set",
-        action="append",
-        default=[],
-        metavar="NAME=VALUE",
-        dest="overrides",
-        help="override one training setting (repeatable)",
-    )
+    add_training_options(build, "training preset (default: default; see `nerfhub train --help`)")
     build.add_argument(
         "--restart", action="store_true", help="discard the training checkpoints and train again"
     )

@@ -84,7 +84,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
     from nerfhub.offline.build import profile_stored, scene_work
     from nerfhub.offline.builtin import BuiltinSceneConfig, write_builtin_scene
     from nerfhub.offline.datainfo import describe, format_info
-    from nerfhub.offline.presets import preset
+    from nerfhub.offline.presets import training_config
     from nerfhub.offline.profile import ProfileConfig
     from nerfhub.offline.search import SearchConfig
     from nerfhub.offline.store_commands import _bars, _summary
@@ -94,6 +94,10 @@ def cmd_demo(args: argparse.Namespace) -> int:
     name = demo_scene_name(args.data)
     scene_dir = args.data if args.data is not None else home / "scenes" / "builtin"
     preset_name = args.preset or ("tiny" if args.data is None else "default")
+    # bad settings stop the demo before it writes anything
+    config = training_config(
+        preset_name, args.overrides, seed=args.seed, baseline=not args.no_baseline
+    ).validate()
     if args.data is None and not (scene_dir / "transforms_train.json").exists():
         scene = BuiltinSceneConfig()
         total = scene.n_train + scene.n_val + scene.n_test
@@ -109,7 +113,6 @@ def cmd_demo(args: argparse.Namespace) -> int:
         return 0
     work = scene_work(store, name)
     print(f"\ntraining it with the {preset_name} preset into {work} (resumes if interrupted) ...")
-    config = preset(preset_name)
     report = train_scene(scene_dir, work / "train", config, progress=_stage_bars())
     print(format_report(report))
     print("\nprofiling every width (NSGA-II) and publishing the Pareto variants ...")
@@ -265,18 +268,12 @@ def cmd_export(args: argparse.Namespace) -> int:
 
 
 def cmd_train(args: argparse.Namespace) -> int:
-    from dataclasses import replace
-
-    from nerfhub.offline.presets import parse_override, preset
+    from nerfhub.offline.presets import training_config
     from nerfhub.offline.train import format_report, train_scene
 
-    config = preset(args.preset)
-    for assignment in args.overrides:
-        config = parse_override(config, assignment)
-    if args.seed is not None:
-        config = replace(config, seed=args.seed)
-    if args.no_baseline:
-        config = replace(config, baseline=False)
+    config = training_config(
+        args.preset or "default", args.overrides, seed=args.seed, baseline=not args.no_baseline
+    )
     report = train_scene(
         args.data_dir, args.out, config, restart=args.restart, progress=_stage_bars()
     )

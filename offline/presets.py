@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import dataclasses
 import typing
+from collections.abc import Iterable
 from dataclasses import dataclass, fields, replace
 from dataclasses import field as dc_field
 from typing import Any
@@ -214,6 +215,25 @@ def parse_override(config: TrainConfig, assignment: str) -> TrainConfig:
         raise InputError(f"--set {name}: {path[0]} has no {path[1]!r} (it has: {known})")
     value = _convert(text, sub_hints[path[1]], name)
     return replace(config, **{path[0]: replace(section, **{path[1]: value})})  # type: ignore[arg-type,type-var]
+
+
+def training_config(
+    name: str,
+    overrides: Iterable[str] = (),
+    *,
+    seed: int | None = None,
+    baseline: bool = True,
+) -> TrainConfig:
+    """Preset ``name`` with the CLI's ``--set`` assignments, ``--seed`` and ``--no-baseline``
+    applied (``nerfhub train``, ``build`` and ``demo``)."""
+    config = preset(name)
+    for assignment in overrides:
+        config = parse_override(config, assignment)
+    if seed is not None:
+        config = replace(config, seed=seed)
+    if not baseline:
+        config = replace(config, baseline=False)
+    return config
 
 
 def describe_settings() -> str:

@@ -6,7 +6,6 @@ import argparse
 import contextlib
 import json
 import multiprocessing
-from dataclasses import replace
 from typing import Any
 
 from nerfhub.atomic import atomic_write_text
@@ -77,7 +76,7 @@ def _summary(report: dict[str, Any]) -> str:
         small = r["smallest_at_baseline_quality"]
         at = (
             f"; smallest at baseline quality {small['size_bytes'] / 1e6:.3f} MB "
-            f"(-{100 * small['reduction']:.1f} %)"
+            f"({-100 * small['reduction']:+.1f} %)"
             if small
             else "; none at baseline quality"
         )
@@ -87,9 +86,14 @@ def _summary(report: dict[str, Any]) -> str:
         )
     s = report["smallest_at_baseline_quality"]
     if s:
+        change = (
+            f"{100 * s['reduction']:.1f} % smaller than"
+            if s["reduction"] >= 0
+            else f"{-100 * s['reduction']:.1f} % larger than"
+        )
         lines.append(
             f"smallest at baseline quality: {s['variant']} {s['size_bytes'] / 1e6:.3f} "
-            f"MB ({100 * s['reduction']:.1f} % smaller than the baseline)"
+            f"MB ({change} the baseline)"
         )
     lines.append(
         f"catalog {report['catalog']['name']} generation "
@@ -122,16 +126,12 @@ def cmd_profile(args: argparse.Namespace) -> int:
 
 
 def cmd_build(args: argparse.Namespace) -> int:
-    from nerfhub.offline.presets import parse_override, preset
+    from nerfhub.offline.presets import training_config
     from nerfhub.offline.train import format_report, train_scene
 
-    config = preset(args.preset)
-    for assignment in args.overrides:
-        config = parse_override(config, assignment)
-    if args.seed is not None:
-        config = replace(config, seed=args.seed)
-    if args.no_baseline:
-        config = replace(config, baseline=False)
+    config = training_config(
+        args.preset or "default", args.overrides, seed=args.seed, baseline=not args.no_baseline
+    )
     pconfig = _profile_config(args, config.seed)
     work = scene_work(args.store, args.name)
     with contextlib.ExitStack() as stack:

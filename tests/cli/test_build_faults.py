@@ -13,7 +13,6 @@ compared whole except the two wall-clock timings in their provenance (``training
 from __future__ import annotations
 
 import copy
-import dataclasses
 import os
 import shutil
 import signal
@@ -30,8 +29,7 @@ import pytest
 
 from nerfhub.cache.catalog import Catalogs, check_blobs_present
 from nerfhub.cache.store import BlobStore
-from nerfhub.offline.presets import preset
-from tests.offline.training_fixtures import shared_small_training, small_config
+from tests.offline.training_fixtures import shared_small_training, small_overrides
 
 pytestmark = pytest.mark.slow
 
@@ -40,18 +38,6 @@ PROFILE_ARGS = ["--views", "3", "--generations", "4", "--population", "20"]
 TIMEOUT_S = 300
 #: provenance fields that are wall-clock timings (they differ between any two runs)
 TIMINGS = ("training_seconds", "profile_seconds")
-
-
-def _overrides() -> list[str]:
-    """``--set`` arguments that turn the tiny preset into ``small_config()``."""
-    tiny, small = preset("tiny"), small_config()
-    out: list[str] = []
-    for section in ("field", "texels", "smf"):
-        a, b = getattr(tiny, section), getattr(small, section)
-        for f in dataclasses.fields(a):
-            if getattr(a, f.name) != getattr(b, f.name):
-                out += ["--set", f"{section}.{f.name}={getattr(b, f.name)}"]
-    return out
 
 
 @pytest.fixture(scope="module")
@@ -73,7 +59,7 @@ def _command(data: Path, store: Path, *extra: str) -> list[str]:
         NAME,
         "--preset",
         "tiny",
-        *_overrides(),
+        *small_overrides(),
         *PROFILE_ARGS,
         *extra,
     ]
@@ -147,7 +133,7 @@ def _trained_copy(reference: Path, store: Path) -> None:
 @pytest.fixture(scope="module")
 def reference(data: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
     """The uninterrupted build. Its training is the session's shared one (``train_scene``
-    with ``small_config()`` in a test process, the same settings as ``_overrides``): the
+    with ``small_config()`` in a test process, the same settings as ``small_overrides()``): the
     build finds it trained with the same stage fingerprints and profiles it, so every
     catalog compared with this one also shows that ``nerfhub build`` trains what
     ``train_scene`` trains (one training of this scene less, ~70 s of the suite)."""

@@ -5,6 +5,7 @@ from __future__ import annotations
 import hashlib
 import json
 import re
+import shutil
 import signal
 import socket
 import subprocess
@@ -21,6 +22,7 @@ from nerfhub.offline.dataset import load_dataset
 from nerfhub.offline.mlp import MLPWeights, SlimmableMLP
 from nerfhub.offline.representation import Representation
 from tests.offline.scenes import quad, quadrant_atlas
+from tests.offline.training_fixtures import shared_small_training, small_overrides
 
 
 def nerfhub(*args: str | Path, cwd: Path | None = None) -> subprocess.CompletedProcess[str]:
@@ -186,13 +188,21 @@ def test_export_writes_the_mobilenerf_files(rep_dir: Path, tmp_path: Path) -> No
 
 
 @pytest.mark.slow
-def test_demo_builds_publishes_and_serves_the_builtin_scene(tmp_path: Path) -> None:
+def test_demo_builds_publishes_and_serves_the_builtin_scene(
+    tmp_path: Path, tmp_path_factory: pytest.TempPathFactory
+) -> None:
     """The README's first command: build once (train, profile, publish), then serve it."""
     with socket.socket() as probe:
         probe.bind(("127.0.0.1", 0))
         port = probe.getsockname()[1]
-    # the README's command with a small search (the whole demo's NSGA-II, 20 generations
-    # of 50, was 211 of its ~300 s on 2 cores; the search itself is tested in test_profile)
+    # The README's command, made small: the built-in scene at the training tests' size (in
+    # the home as the demo leaves it, so it says "already built") trained with their short
+    # recipe through --set (compiled already by the session's shared training of that very
+    # scene: the full-size tiny training was ~110 of this test's 190 s beside the other
+    # worker) and a small search (the demo's own 20 generations of 50 were 211 of ~300 s;
+    # the search is test_profile's). The flow is what this tests.
+    data, _ = shared_small_training(tmp_path_factory)
+    shutil.copytree(data, tmp_path / "scenes" / "builtin")
     search = ["--views", "3", "--generations", "3", "--population", "20"]
     proc = subprocess.Popen(
         [
@@ -205,6 +215,7 @@ def test_demo_builds_publishes_and_serves_the_builtin_scene(tmp_path: Path) -> N
             "--port",
             str(port),
             *search,
+            *small_overrides(),
         ],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
@@ -232,6 +243,8 @@ def test_demo_builds_publishes_and_serves_the_builtin_scene(tmp_path: Path) -> N
         out, err = proc.communicate(timeout=60)
     assert proc.returncode == 0, err[-2000:]
     assert f"http://127.0.0.1:{port}/?scene=builtin" in out
+    assert "the built-in scene is already built" in out
+    assert "preset tiny" in out  # with the --set of the short recipe
     assert "PSNR" in out
     gens = [int(g) for g in re.findall(r"evaluated in (\d+) generations", out)]
     assert len(gens) == 4, gens  # every width

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import replace
+from dataclasses import fields, replace
 from pathlib import Path
 
 import pytest
@@ -43,6 +43,19 @@ def small_config() -> TrainConfig:
         ),
         smf=replace(base.smf, steps=40, batch=2048, checkpoint_every=80, log_every=20),
     )
+
+
+def small_overrides() -> list[str]:
+    """The CLI arguments (``--set SECTION.FIELD=VALUE`` …) that turn the tiny preset into
+    ``small_config()``."""
+    base, small = preset("tiny"), small_config()
+    out: list[str] = []
+    for section in ("field", "texels", "smf"):
+        old, new = getattr(base, section), getattr(small, section)
+        for f in fields(new):
+            if getattr(new, f.name) != getattr(old, f.name):
+                out += ["--set", f"{section}.{f.name}={getattr(new, f.name)}"]
+    return out
 
 
 def shared_small_training(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
