@@ -117,6 +117,10 @@ class VariantCosts:
         self.quality_computed = 0
         self._implicit: bool | None = None
         self._atlases: dict[tuple[int, int], FeatureAtlas] = {}
+        #: the sizes this process has read or written, by memo key: a size never changes
+        #: for its key, and the exact front alone reads ~170k of them (a diskcache read is
+        #: ~50 µs: 8.7 s of the CI scene's exact profile, 2026-12-17)
+        self._sizes: dict[str, int] = {}
 
     @property
     def implicit_supported(self) -> bool:
@@ -147,10 +151,25 @@ class VariantCosts:
     def texture_bytes(self, bd: int, cf: int, cs: int, level: int, layout: int = -1) -> int:
         """feat0 + feat1 bytes; ``layout`` -1: the trained atlas order, 0/1: Draco's
         sequential / edgebreaker order (implicit texel addressing, ``Knobs.layout``)."""
-        return self.memo.get_or(
+        return self._size(
             self._texture_key(bd, cf, cs, level, layout),
             lambda: self._encode_textures(bd, cf, cs, level, layout),
         )
+
+    def _size(self, key: str, compute: Callable[[], int]) -> int:
+        size = self._sizes.get(key)
+        if size is None:
+            size = self._sizes[key] = self.memo.get_or(key, compute)
+        return size
+
+    def _has_size(self, key: str) -> bool:
+        if key in self._sizes:
+            return True
+        size = self.memo.get(key)
+        if size is None:
+            return False
+        self._sizes[key] = size
+        return True
 
     def prefetch_textures(self, knobs: Sequence[Knobs], threads: int = 2) -> int:
         """Encode the textures of ``knobs`` the memo does not hold yet, ``threads`` at a
@@ -175,7 +194,7 @@ class VariantCosts:
         todo = self._texture_todo([(k.bd, k.cf, k.cs, k.png_cl, k.layout) for k in knobs])
         for k in knobs:
             key = self._geometry_key(k.qp, k.qt, k.draco_cl)
-            if key not in todo and not self.memo.has(key):
+            if key not in todo and not self._has_size(key):
                 todo[key] = ("geo", k.qp, k.qt, k.draco_cl)
         return self._prefetch(todo, threads)
 
@@ -185,7 +204,7 @@ class VariantCosts:
         todo: dict[str, tuple[Any, ...]] = {}
         for args in keys:
             key = self._texture_key(*args)
-            if key not in todo and not self.memo.has(key):
+            if key not in todo and not self._has_size(key):
                 todo[key] = ("tex", *args)
         return todo
 
@@ -207,13 +226,14 @@ class VariantCosts:
                 sizes = list(pool.map(self._encode, todo.values()))
         for key, size in zip(todo, sizes, strict=True):
             self.memo.put(key, size)
+            self._sizes[key] = size
         return len(todo)
 
     def _geometry_key(self, qp: int, qt: int, level: int) -> str:
         return f"{self.prefix}/geo/{qp}/{qt}/{level}"
 
     def geometry_bytes(self, qp: int, qt: int, level: int) -> int:
-        return self.memo.get_or(
+        return self._size(
             self._geometry_key(qp, qt, level),
             lambda: len(encode_geometry(self.rep.mesh, qp, qt, level)),
         )
