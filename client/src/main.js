@@ -390,7 +390,9 @@ async function capture() {
   await ready;
   if (state.benchRunning) await state.benchRunning.catch(() => {});
   const [w, h] = state.canvasSize;
-  state.deferred.render(state.camera);
+  // the canvas keeps its last frame (preserveDrawingBuffer), which is the current view
+  // unless a render is pending: drawing it again cost a lego load in SwiftShader ~0.25 s
+  if (state.dirty) state.deferred.render(state.camera);
   const rgba = state.deferred.readFrame(w, h);
   return { width: w, height: h, rgba: base64(rgba) };
 }

@@ -97,6 +97,17 @@ def test_viewer_renders_a_first_frame_with_its_hooks(page: Any, server: str) -> 
     )
     for key in ("#variant", "#bytes", "#psnr", "#latency", "#device"):
         assert page.inner_text(key).strip(), key
+    # index.html preloads the whole module graph (each module fetched at once, none
+    # discovered late by its importer), and nothing it preloads goes unused
+    modules = page.evaluate(
+        "performance.getEntriesByType('resource').map(e => new URL(e.name).pathname)"
+        ".filter(p => p.startsWith('/client/') && p.endsWith('.js') && !p.includes('/draco/'))"
+    )
+    preloads = page.evaluate(
+        "[...document.querySelectorAll('link[rel=modulepreload]')]"
+        ".map(l => new URL(l.href).pathname)"
+    )
+    assert sorted(modules) == sorted(preloads)
     assert not page.console_errors, page.console_errors
 
 
