@@ -96,8 +96,14 @@ class TrainConfig:
 
 
 # texel smoothness 0.3: +0.7 dB on lego's test views at 200x200 (0 / 0.03 / 0.1 / 0.3 gave
-# 23.51 / 23.84 / 24.04 / 24.19 dB, width 64, 3000 steps; /tmp experiment noted in #3)
-_BASE = TrainConfig(texels=TexelTrainConfig(smooth_weight=0.3))
+# 23.51 / 23.84 / 24.04 / 24.19 dB, width 64, 3000 steps; /tmp experiment noted in #3).
+# Widths sampled ∝ 1/width (paper §3.1.1 samples "randomly", no distribution named): the
+# narrow widths join last and have the least capacity; with the default preset's schedule
+# below, side by side on the same fields (2026-12-17, issue #3 note), lego w16/32/48/64
+# 22.68/23.66/23.97/24.03 -> 23.33/23.73/23.86/23.87 dB and progressive w16 - baseline
+# -0.81 -> -0.16 dB; fern 18.15/18.55/18.62/18.58 -> 18.37/18.56/18.61/18.59 dB, -0.36 ->
+# -0.14 dB; the same 8,500 texel steps
+_BASE = TrainConfig(texels=TexelTrainConfig(smooth_weight=0.3, width_sampling="inverse"))
 
 PRESETS: dict[str, TrainConfig] = {
     "tiny": replace(
@@ -139,7 +145,9 @@ PRESETS: dict[str, TrainConfig] = {
             step_voxels=1.0,
         ),
         forward_fine_steps=600,
-        texels=replace(_BASE.texels, steps_widest=4000, steps_per_width=1000, steps_final=1500),
+        # the widest alone 3,000 steps, each join 1,000, the quantized phase 2,500 (was
+        # 4,000 / 1,000 / 1,500): the narrow widths' final steps, the baseline's 5,500 kept
+        texels=replace(_BASE.texels, steps_widest=3000, steps_per_width=1000, steps_final=2500),
         smf=replace(_BASE.smf, steps=600, lr=3e-3),
     ),
     "paper": replace(
