@@ -76,7 +76,7 @@ def _summary(report: dict[str, Any]) -> str:
         small = r["smallest_at_baseline_quality"]
         at = (
             f"; smallest at baseline quality {small['size_bytes'] / 1e6:.3f} MB "
-            f"({-100 * small['reduction']:+.1f} %)"
+            f"({-100 * small['reduction'] + 0.0:+.1f} %)"
             if small
             else "; none at baseline quality"
         )
