@@ -280,15 +280,20 @@ def test_a_store_without_the_scene_stops_before_any_load(tmp_path: Path) -> None
 
 @pytest.mark.browser
 def test_the_scene_crosses_the_throttled_network(browser: Any, server: str) -> None:
-    """``throttle``'s rules really limit the scene's bytes (the viewer's code is exempt): at
-    0.5 Mbit/s its blobs take at least their bytes' transfer time (~2.3 s for the small scene),
-    far above the loopback (~0.3 s on a loaded CI machine: at 2 Mbit/s the margin was too thin)."""
-    from nerfhub.offline.bench_e2e import browser_load
+    """``throttle``'s rules really limit the scene's bytes (the viewer's code is exempt): at a
+    rate that gives the baseline's bytes 3 s, its blobs take at least that long, far above
+    the loopback (0.3-0.75 s on a loaded CI machine: a fixed 0.5 Mbit/s gave a 73 kB
+    baseline 1.2 s, too thin a margin)."""
+    from nerfhub.offline.bench_e2e import browser_load, get_json
 
     query = "scene=small&view=test:0&bench=off&variant=baseline"
-    slow = browser_load(browser, server, query, (0.5, 20.0), fps_window=False)
+    manifest = get_json(f"{server}/scenes/small?variant=baseline")
+    size = sum(int(a["size"]) for a in manifest["assets"].values())
+    mbps = size * 8 / 3.0 / 1e6
+    slow = browser_load(browser, server, query, (mbps, 20.0), fps_window=False)
     fast = browser_load(browser, server, query, None, fps_window=False)
-    transfer_ms = slow["bytes"] * 8 / 0.5e6 * 1000
+    assert slow["bytes"] == size
+    transfer_ms = slow["bytes"] * 8 / (mbps * 1e6) * 1000
     assert slow["network_ms"] >= 0.9 * transfer_ms, (slow["network_ms"], transfer_ms)
     assert fast["network_ms"] < 0.5 * slow["network_ms"], (fast["network_ms"], slow["network_ms"])
     assert not slow["console_errors"]
