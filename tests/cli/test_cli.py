@@ -273,6 +273,20 @@ def test_train_bad_settings_exit_2_and_write_nothing(
     assert not (tmp_path / "out").exists()
 
 
+@pytest.mark.parametrize(
+    ("extra", "message"),
+    [(["--set", "field.bogus=1"], "bogus"), (["--set", "texels.batch=0"], "batch")],
+)
+def test_demo_bad_settings_exit_2_before_writing_anything(
+    tmp_path: Path, extra: list[str], message: str
+) -> None:
+    home = tmp_path / "home"
+    res = nerfhub("demo", "--home", home, "--no-serve", *extra)
+    assert res.returncode == 2
+    assert message in res.stderr
+    assert not home.exists()  # not even the built-in scene
+
+
 def test_train_help_lists_the_settings() -> None:
     res = nerfhub("train", "--help")
     assert res.returncode == 0
