@@ -32,6 +32,8 @@ from nerfhub.offline.checkpoint import Checkpointer, TrainingDiverged
 from nerfhub.offline.space import SceneSpace
 
 F32 = NDArray[np.float32]
+#: the visual hull's grid when ``hull_box`` fits the field's box to it
+HULL_BOX_RESOLUTION = 96
 
 
 @dataclass(frozen=True)
@@ -78,6 +80,8 @@ class FieldConfig:
                 raise InputError(f"field.{name} must be >= 1")
         if self.coarse_steps < 0 or self.fine_steps < 0 or self.binary_steps < 0:
             raise InputError("field step counts must be >= 0")
+        if self.tv_weight < 0:
+            raise InputError(f"field.tv_weight must be >= 0, got {self.tv_weight}")
         if not 0.0 < self.binary_alpha < 1.0:
             raise InputError(f"field.binary_alpha must be in (0, 1), got {self.binary_alpha}")
         if not 0 < self.step_voxels <= 4 or self.lr <= 0:
@@ -162,6 +166,37 @@ def visual_hull(
         inside &= hit | ~seen
     occ = inside.reshape(res, res, res)
     return binary_dilation(occ, iterations=dilate) if dilate else occ
+
+
+def hull_box(
+    space: SceneSpace,
+    cameras: list[Camera],
+    alphas: list[F32],
+    res: int = HULL_BOX_RESOLUTION,
+) -> SceneSpace:
+    """The smallest cube inside ``space`` (a box) that holds the masks' visual hull.
+
+    The grid's nodes then sample the object instead of the empty margin of the dataset's
+    nominal bounds, as DVGO and Plenoxels fit their fine grid to the coarse geometry's box:
+    lego fills only 1.5 × 2.5 × 1.7 of NeRF-synthetic's [-1.5, 1.5]³, so the same 160 nodes
+    a side are 0.0157 apart instead of 0.0189 (a pixel of a 200×200 view is ~0.0145 there).
+    The cube is centred on the hull's bounding box (carved at ``res``³, dilated by two nodes,
+    plus one node of margin) and shifted or clipped to stay inside ``space``; a hull that
+    is empty (masks that miss each other) keeps ``space``."""
+    if space.kind != "box":
+        raise InputError("hull_box fits a box space (synthetic scenes)")
+    hull = visual_hull(space, res, cameras, alphas, dilate=2)
+    if not hull.any():
+        return space
+    lo_space, hi_space = np.asarray(space.lo), np.asarray(space.hi)
+    nz = [np.flatnonzero(hull.any(axis=tuple(a for a in range(3) if a != ax))) for ax in range(3)]
+    lo = space.from_unit(np.array([(n[0] - 1) / (res - 1) for n in nz]))
+    hi = space.from_unit(np.array([(n[-1] + 1) / (res - 1) for n in nz]))
+    side = float((hi - lo).max())
+    centre = (lo + hi) / 2.0
+    lo_c = np.clip(centre - side / 2.0, lo_space, np.maximum(hi_space - side, lo_space))
+    hi_c = np.minimum(lo_c + side, hi_space)
+    return space.with_bounds(lo_c, hi_c)
 
 
 # -- the differentiable part (JAX) --------------------------------------------------------
@@ -273,14 +308,17 @@ def _make_step(res: int, shift: float, tv_weight: float, hard: float = 0.0) -> C
             return err.sum() / jnp.maximum(batch["ray_mask"].sum(), 1.0)
 
         mse = mse_of(soft)
+        # tv_weight 0 leaves the TV term out of the graph (a 0 × TV would still cost its
+        # gathers and scatters: 23 % of lego's sparse step at 825k active nodes)
+        reg = tv_weight * tv(vals, act) if tv_weight > 0 else 0.0
         if binary is None:
-            return mse + tv_weight * tv(vals, act), mse
+            return mse + reg, mse
         # binarized phase: the hard render's loss, plus the continuous one that keeps the
         # density's gradients alive where the straight-through estimator saturates (an
         # opaque sample's soft opacity is ~1 and passes almost no gradient); the reported
         # loss is the hard render's, what the mesh will show
         hard_mse = mse_of(binary)
-        return hard_mse + mse + tv_weight * tv(vals, act), hard_mse
+        return hard_mse + mse + reg, hard_mse
 
     adam = optax.scale_by_adam()
 

@@ -18,12 +18,16 @@ import typing
 from collections.abc import Iterable
 from dataclasses import dataclass, fields, replace
 from dataclasses import field as dc_field
-from typing import Any
+from typing import Any, Literal
 
 from nerfhub.errors import InputError
 from nerfhub.offline.field import FieldConfig
 from nerfhub.offline.smf import SMFConfig
 from nerfhub.offline.texture_train import TexelTrainConfig
+
+#: ``TrainConfig.synthetic_box`` choices
+SyntheticBox = Literal["hull", "bounds"]
+SYNTHETIC_BOXES: tuple[str, ...] = typing.get_args(SyntheticBox)
 
 
 @dataclass(frozen=True)
@@ -48,6 +52,20 @@ class TrainConfig:
     #: field's own PSNR on its 3 test views) 400 + 600 steps 22.60 dB in ~10 min, 400 + 2,000
     #: steps 21.73 dB in 33 min; the ``default`` preset sets 600
     forward_fine_steps: int | None = None
+    #: ``field.tv_weight`` for forward-facing scenes (None: ``field.tv_weight``). The
+    #: ``default`` preset trains synthetic fields without TV (0) and keeps 1e-5 here: on lego
+    #: the term changed nothing measurable and cost a quarter of each step (below); fern's
+    #: few views, which its field overfits, were not measured without it
+    forward_tv_weight: float | None = None
+    #: the field's box for synthetic scenes with masks: ``bounds`` (NeRF-synthetic's nominal
+    #: [-1.5, 1.5]³) or ``hull`` (the smallest cube holding the masks' visual hull,
+    #: ``field.hull_box``: the same nodes, finer voxels). Lego, ``default`` otherwise, side by
+    #: side 2026-12-18 (docs/training.md): the field's own test PSNR 24.83 → 25.61 dB, baked
+    #: w64 23.87 → 24.29 dB, w16 23.33 → 23.58, baseline 23.49 → 23.92 dB, but 110k → 164k
+    #: triangles and training 14.4 → 25.2 min (a field step 0.16 → 0.29 s: 1.6× the active
+    #: nodes) — and the progressive w16's gap to the baseline −0.16 → −0.34 dB (the issue's
+    #: bound is 0.3), so the presets keep ``bounds`` until the texel schedule is retuned
+    synthetic_box: SyntheticBox = "bounds"
     #: iso level of marching cubes, as the opacity of one voxel of material
     surface_alpha: float = 0.5
     #: texels per triangle side in the atlas: 1 (one texel per triangle) or 2 (2×2 blocks,
@@ -65,6 +83,11 @@ class TrainConfig:
 
     def validate(self) -> TrainConfig:
         self.field.validate()
+        if self.synthetic_box not in SYNTHETIC_BOXES:
+            raise InputError(
+                f"synthetic_box must be one of {', '.join(SYNTHETIC_BOXES)}, got "
+                f"{self.synthetic_box!r}"
+            )
         if not 0.0 < self.surface_alpha < 1.0:
             raise InputError(f"surface_alpha must be in (0, 1), got {self.surface_alpha}")
         if self.texels_per_triangle not in (1, 2):
@@ -74,6 +97,10 @@ class TrainConfig:
         if self.forward_step_voxels is not None and not 0 < self.forward_step_voxels <= 4:
             raise InputError(
                 f"forward_step_voxels must be in (0, 4] or None, got {self.forward_step_voxels}"
+            )
+        if self.forward_tv_weight is not None and self.forward_tv_weight < 0:
+            raise InputError(
+                f"forward_tv_weight must be >= 0 or None, got {self.forward_tv_weight}"
             )
         if self.forward_fine_steps is not None and self.forward_fine_steps < 1:
             raise InputError(
@@ -143,8 +170,13 @@ PRESETS: dict[str, TrainConfig] = {
             coarse_steps=400,
             fine_steps=2000,
             step_voxels=1.0,
+            # no TV on synthetic fields: lego, 400 + 2,000 steps, 2026-12-18 (docs/training.md):
+            # the field's PSNR on 25 test views 24.83 dB with TV 1e-5, 24.81 without, the
+            # field stage 419 -> 310 s (one run after the other)
+            tv_weight=0.0,
         ),
         forward_fine_steps=600,
+        forward_tv_weight=1e-5,
         # the widest alone 3,000 steps, each join 1,000, the quantized phase 2,500 (was
         # 4,000 / 1,000 / 1,500): the narrow widths' final steps, the baseline's 5,500 kept
         texels=replace(_BASE.texels, steps_widest=3000, steps_per_width=1000, steps_final=2500),
@@ -192,6 +224,11 @@ def _convert(text: str, kind: Any, name: str) -> Any:
             if text.lower() in ("0", "false", "no", "off"):
                 return False
             raise ValueError(text)
+        if origin is Literal:  # one of a few names
+            if text not in args:
+                choices = ", ".join(str(a) for a in args)
+                raise InputError(f"--set {name}: {name} must be one of {choices}, got {text!r}")
+            return text
         if origin is tuple:
             return tuple(int(v) for v in text.replace(" ", "").split(",") if v)
         if kind in (int, float, str):

@@ -13,7 +13,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any, Literal
 
 import numpy as np
@@ -48,6 +48,16 @@ class SceneSpace:
         cls, fx: float, fy: float, width: float, height: float, margin: float = 1.15
     ) -> SceneSpace:
         return cls("ndc", (-margin, -margin, -1.0), (margin, margin, 1.0), fx, fy, width, height)
+
+    def with_bounds(self, lo: Any, hi: Any) -> SceneSpace:
+        """The same space with its grid box moved to ``lo``..``hi`` (3 floats each)."""
+        a, b = (
+            [float(x) for x in np.asarray(lo).reshape(3)],
+            [float(x) for x in np.asarray(hi).reshape(3)],
+        )
+        if not all(x < y for x, y in zip(a, b, strict=True)):
+            raise InputError(f"a space's box needs lo < hi on every axis, got {a} and {b}")
+        return replace(self, lo=(a[0], a[1], a[2]), hi=(b[0], b[1], b[2]))
 
     # -- maps -----------------------------------------------------------------------------
     def to_space(self, world: F64) -> F64:

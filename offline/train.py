@@ -39,7 +39,7 @@ from nerfhub.offline.atlas import FeatureAtlas
 from nerfhub.offline.checkpoint import Checkpointer
 from nerfhub.offline.dataset import SceneDataset, load_dataset
 from nerfhub.offline.distributed import Jobs, report
-from nerfhub.offline.field import FieldConfig, FieldResult, train_field
+from nerfhub.offline.field import FieldConfig, FieldResult, hull_box, train_field
 from nerfhub.offline.mesh import Mesh
 from nerfhub.offline.metrics import psnr, ssim
 from nerfhub.offline.mlp import MLPWeights, SlimmableMLP, weights_from_dict
@@ -89,6 +89,8 @@ def stage_fingerprints(data_dir: Path, config: TrainConfig) -> dict[str, Any]:
         "forward_width": config.forward_width,
         "forward_step_voxels": config.forward_step_voxels,
         "forward_fine_steps": config.forward_fine_steps,
+        "forward_tv_weight": config.forward_tv_weight,
+        "synthetic_box": config.synthetic_box,
         "field": asdict(config.field),
     }
     surface = {
@@ -127,7 +129,7 @@ def sync_work(work: Path, fingerprints: dict[str, Any], log: Callable[[str], Non
 
 def field_config(config: TrainConfig, scene_type: str) -> FieldConfig:
     """The field stage's settings for a scene type (``TrainConfig.forward_step_voxels``,
-    ``TrainConfig.forward_fine_steps``)."""
+    ``forward_fine_steps``, ``forward_tv_weight``)."""
     field = config.field
     if scene_type != "forward":
         return field
@@ -135,6 +137,8 @@ def field_config(config: TrainConfig, scene_type: str) -> FieldConfig:
         field = replace(field, step_voxels=config.forward_step_voxels)
     if config.forward_fine_steps is not None:
         field = replace(field, fine_steps=config.forward_fine_steps)
+    if config.forward_tv_weight is not None:
+        field = replace(field, tv_weight=config.forward_tv_weight)
     return field
 
 
@@ -147,20 +151,32 @@ def _stage_field(
     assert train.alpha is not None
     if cache.exists():
         with np.load(cache) as z:
+            if "lo" in z:  # the box the field was fitted in (``synthetic_box``)
+                space = space.with_bounds(z["lo"], z["hi"])
             return FieldResult(z["density"], z["color"], space, [], float(z["seconds"]))
     alphas = list(train.alpha) if ds.scene_type == "synthetic" else None
     if alphas is not None and all(float(a.min()) >= 1.0 for a in alphas):
         alphas = None  # no masks in this dataset (opaque images): no visual hull
+    cameras = [f.camera for f in train.frames]
+    if alphas is not None and config.synthetic_box == "hull":
+        space = hull_box(space, cameras, alphas)
     result = train_field(
         space,
-        [f.camera for f in train.frames],
+        cameras,
         list(train.images),
         field_config(config, ds.scene_type),
         alphas=alphas,
         progress=lambda i, n, info: progress("field", i, n, info),
         checkpointer=Checkpointer(work, "field"),
     )
-    _save_npz(cache, density=result.density, color=result.color, seconds=result.seconds)
+    _save_npz(
+        cache,
+        density=result.density,
+        color=result.color,
+        seconds=result.seconds,
+        lo=np.asarray(space.lo),
+        hi=np.asarray(space.hi),
+    )
     return result
 
 
@@ -408,7 +424,7 @@ def train_scene(
         "seed": config.seed,
         "dataset": str(ds.root),
         "downscale": factor,
-        "space": space.to_json(),
+        "space": field.space.to_json(),
     }
     model = Representation(
         scene_type=ds.scene_type,

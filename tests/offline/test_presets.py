@@ -58,6 +58,24 @@ def test_forward_scenes_train_a_shorter_fine_phase() -> None:
         parse_override(cfg, "forward_fine_steps=0").validate()
 
 
+def test_synthetic_fields_train_without_tv_and_forward_ones_keep_it() -> None:
+    from nerfhub.offline.train import field_config, stage_fingerprints
+
+    cfg = preset("default")
+    assert field_config(cfg, "synthetic").tv_weight == 0.0
+    assert field_config(cfg, "forward").tv_weight == 1e-5
+    tiny = preset("tiny")  # unchanged: both scene types train the field's own TV weight
+    assert field_config(tiny, "forward").tv_weight == field_config(tiny, "synthetic").tv_weight
+    on = parse_override(cfg, "forward_tv_weight=none")
+    assert field_config(on, "forward").tv_weight == 0.0
+    fp, fp_on = stage_fingerprints(Path("x"), cfg), stage_fingerprints(Path("x"), on)
+    assert fp["field"] != fp_on["field"]
+    with pytest.raises(InputError, match="forward_tv_weight"):
+        parse_override(cfg, "forward_tv_weight=-1").validate()
+    with pytest.raises(InputError, match="tv_weight"):
+        parse_override(cfg, "field.tv_weight=-1").validate()
+
+
 @pytest.mark.parametrize(
     ("assignment", "check"),
     [
@@ -81,6 +99,7 @@ def test_overrides_convert_to_the_field_type(assignment: str, check) -> None:  #
         ("field.fine_steps=many", "cannot read"),
         ("fine_steps", "NAME=VALUE"),
         ("smf.max_bits=9", "max_bits"),
+        ("synthetic_box=tight", "synthetic_box must be one of hull, bounds, got"),
     ],
 )
 def test_bad_overrides_are_rejected_with_the_reason(assignment: str, message: str) -> None:
