@@ -57,13 +57,10 @@ def test_packed_samples_are_sorted_by_ray_and_only_in_occupied_cells(scene: Scen
     assert kept == len(np.unique(ray))  # rays without an occupied sample are dropped
 
 
-@pytest.mark.parametrize("tv", [None, 0.0])
-def test_training_lowers_the_loss(scene: SceneDataset, tv: float | None) -> None:
+def test_training_lowers_the_loss(scene: SceneDataset) -> None:
     cams, images, alphas = inputs(scene)
     losses: list[float] = []
     cfg = small_config().field
-    if tv is not None:  # 0 leaves the TV term out of the step (the default preset's synthetic)
-        cfg = replace(cfg, tv_weight=tv)
     train_field(
         SceneSpace.box(),
         cams,
@@ -318,3 +315,31 @@ def test_the_hull_box_keeps_the_space_when_the_masks_see_nothing() -> None:
     assert hull_box(SceneSpace.box(), cams, empty, res=24) == SceneSpace.box()
     with pytest.raises(InputError, match="box space"):
         hull_box(SceneSpace.ndc(100.0, 100.0, 64.0, 64.0), cams, masks)
+
+
+def test_a_zero_tv_weight_steps_on_the_render_loss_alone(scene: SceneDataset) -> None:
+    """tv_weight 0 (the default preset's synthetic fields) leaves the TV term out: the same
+    render loss, and an update that differs from a TV step's only through TV."""
+    import jax.numpy as jnp
+    import optax
+
+    from nerfhub.offline.field import _make_step
+
+    cams, images, alphas = inputs(scene)
+    space, res = SceneSpace.box(), 12
+    rays = RaySet.build(space, cams, images)
+    occ = visual_hull(space, res, cams, alphas, dilate=1)
+    rng = np.random.default_rng(5)
+    batch = pack_samples(rays, rng.integers(0, len(rays), 256), occ, space, 3.0 / (res - 1), rng)
+    grid = rng.normal(size=(res**3, 4)).astype(np.float32)
+    out = {}
+    for tv in (0.0, 0.5):
+        vals = jnp.asarray(grid)
+        state = optax.scale_by_adam().init(vals)
+        new, _, mse = _make_step(res, -2.0, tv)(vals, state, batch, {}, np.float32(0.1))
+        out[tv] = (np.asarray(new), float(mse))
+    assert out[0.0][1] == pytest.approx(out[0.5][1])  # the reported loss is the render's
+    assert np.isfinite(out[0.0][0]).all()
+    # TV acts on the density only: the colour channels' updates agree, the density's do not
+    np.testing.assert_allclose(out[0.0][0][:, 1:], out[0.5][0][:, 1:], rtol=1e-5, atol=1e-6)
+    assert not np.allclose(out[0.0][0][:, 0], out[0.5][0][:, 0])
