@@ -60,8 +60,13 @@ def test_psnr(result: field.FieldResult, scene: Path, downscale: int) -> float:
     frames, images = test.frames[::every], list(test.images)[::every]
     space, res = result.space, result.resolution
     step = 0.5 * result.voxel
+    # the grids as training interpolates them (softplus and sigmoid after the trilinear
+    # interpolation): σ and RGB interpolated themselves rendered lego's field at 26.2 dB
+    # where it trained to 29.4 (2026-12-19)
     grid = jnp.asarray(
-        np.concatenate([result.density.reshape(-1, 1), result.color.reshape(-1, 3)], axis=1)
+        np.concatenate(
+            [result.log_density().reshape(-1, 1), result.color_logits().reshape(-1, 3)], axis=1
+        )
     )
     rays = field.RaySet.build(space, [f.camera for f in frames], images)
     occupied = maximum_filter((1.0 - np.exp(-result.density * step)) > 1e-3, size=3)
@@ -70,7 +75,8 @@ def test_psnr(result: field.FieldResult, scene: Path, downscale: int) -> float:
     @jax.jit
     def render(pts: Any, ray: Any, start: Any, slots: Any) -> Any:
         v = field._trilinear(grid, pts, res)
-        return field.composite(v[:, 0] * step, v[:, 1:], ray, start, slots.shape[0])
+        sigma_delta = jax.nn.softplus(v[:, 0]) * 0.5  # per voxel, samples half a voxel apart
+        return field.composite(sigma_delta, jax.nn.sigmoid(v[:, 1:]), ray, start, slots.shape[0])
 
     sse = 0.0
     for a in range(0, len(rays), 2048):

@@ -108,9 +108,30 @@ class FieldResult:
             self.resolution - 1
         )
 
+    def log_density(self) -> F32:
+        """The grid the field interpolates, (R, R, R): softplus⁻¹(σ · voxel), its density
+        before the activation (the shift included), monotone in σ.
+
+        Training interpolates this grid and applies softplus after (post-activation, as
+        DVGO), so a surface in a cell sits where *this* crosses the level: between nodes
+        of s = -10 and s = 5, opacity 0.5 per voxel (s = 0) lies 2/3 of the way, where
+        σ itself, interpolated linearly, crosses it at 1/7 — half a voxel off. Marching
+        cubes and every render of the field use this grid (lego: the field's 25 test views
+        26.2 dB with σ interpolated, 29.4 dB as trained; the issue #3 note of 2026-12-19)."""
+        x = np.maximum(self.density.astype(np.float64) * self.voxel, 1e-30)
+        return (x + np.log(-np.expm1(-x))).astype(np.float32)  # softplus⁻¹, overflow-free
+
+    def color_logits(self) -> F32:
+        """The colour grid before its sigmoid, (R, R, R, 3): what training interpolates."""
+        c = np.clip(self.color.astype(np.float64), 1e-6, 1.0 - 1e-6)
+        return np.log(c / (1.0 - c)).astype(np.float32)
+
     def surface_level(self, alpha: float = 0.5) -> float:
-        """The σ at which one voxel of material is ``alpha`` opaque (the iso level)."""
-        return -math.log(1.0 - alpha) / self.voxel
+        """The ``log_density`` at which one voxel of material is ``alpha`` opaque (the iso
+        level): softplus(s) = −ln(1 − α) gives s = logit(α)."""
+        if not 0.0 < alpha < 1.0:
+            raise InputError(f"surface opacity must be in (0, 1), got {alpha}")
+        return math.log(alpha / (1.0 - alpha))
 
 
 # -- rays ---------------------------------------------------------------------------------

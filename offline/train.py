@@ -98,7 +98,7 @@ def stage_fingerprints(data_dir: Path, config: TrainConfig) -> dict[str, Any]:
         "surface_alpha": config.surface_alpha,
         "supersample": config.supersample,
         "texels_per_triangle": config.texels_per_triangle,
-        "surface_method": 3,  # bump when the extraction itself changes (cached surfaces)
+        "surface_method": 4,  # bump when the extraction itself changes (cached surfaces)
     }
     texels = {**surface, "texels": asdict(config.texels)}
     out = {
@@ -198,7 +198,7 @@ def _stage_surface(
         alpha = choose_surface_alpha(field, cams, masks)
     level = field.surface_level(alpha)
     surface = build_surface(
-        field.density,
+        field.log_density(),
         field.space,
         level,
         cams,
@@ -243,9 +243,10 @@ def choose_surface_alpha(
 
     picks = np.linspace(0, len(cameras) - 1, min(n_views, len(cameras))).round().astype(int)
     best, best_iou = SURFACE_ALPHAS[0], -1.0
+    grid = field.log_density()
     for a in SURFACE_ALPHAS:
         try:
-            verts, faces = extract_surface(field.density, field.space, field.surface_level(a))
+            verts, faces = extract_surface(grid, field.space, field.surface_level(a))
         except InputError:
             continue
         mesh = Mesh(verts, np.full((len(verts), 2), 0.5, np.float32), faces)
@@ -265,19 +266,21 @@ def choose_surface_alpha(
 
 def initial_logits(surface: TexelMesh, field: FieldResult) -> NDArray[np.float32]:
     """Texel logits seeded from the field's colour at each triangle (features 0-2), 0.5
-    elsewhere; unused texels stay at 0.5."""
+    elsewhere; unused texels stay at 0.5. The colour is interpolated as the field trained
+    it: its logits, then the sigmoid (``FieldResult.color_logits``)."""
     from scipy.ndimage import map_coordinates
 
     centroids = face_centroids(surface.mesh)
     unit = field.space.to_unit(field.space.to_space(centroids)).clip(0.0, 1.0)
     coords = (unit * (field.resolution - 1)).T
-    feats = np.full((surface.n_texels, 8), 0.5, np.float64)
+    logits = np.zeros((surface.n_texels, 8), np.float64)  # sigmoid(0) = 0.5
     texels = surface.texels_of_faces()
+    colour = field.color_logits()
     for c in range(3):
-        colour = map_coordinates(field.color[..., c], coords, order=1, mode="nearest")
-        feats[texels.reshape(-1), c] = np.repeat(colour, texels.shape[1])
-    feats = feats.clip(0.02, 0.98)
-    return np.log(feats / (1.0 - feats)).astype(np.float32)
+        at = map_coordinates(colour[..., c], coords, order=1, mode="nearest")
+        logits[texels.reshape(-1), c] = np.repeat(at, texels.shape[1])
+    bound = math.log(0.98 / 0.02)  # features kept in [0.02, 0.98], off the sigmoid's flats
+    return logits.clip(-bound, bound).astype(np.float32)
 
 
 def evaluate(

@@ -34,3 +34,42 @@ def test_without_masks_the_most_opaque_hole_free_level_wins() -> None:
     assert dense == SURFACE_ALPHAS[0]
     soft = choose_surface_alpha(slab(0.3), [top_camera()], None)
     assert soft < dense  # only a lower level exists in a soft field
+
+
+def softplus(x: np.ndarray) -> np.ndarray:
+    return np.logaddexp(0.0, x)
+
+
+def field_of(s: np.ndarray, space: SceneSpace) -> FieldResult:
+    """The FieldResult a training whose pre-activation density grid is ``s`` exports."""
+    res = s.shape[0]
+    voxel = 2.0 * 1.0 / (res - 1)
+    density = (softplus(s.astype(np.float64)) / voxel).astype(np.float32)
+    return FieldResult(density, np.full((*s.shape, 3), 0.25, np.float32), space)
+
+
+def test_log_density_recovers_the_grid_training_interpolates() -> None:
+    rng = np.random.default_rng(0)
+    s = rng.uniform(-20.0, 30.0, (6, 6, 6))
+    f = field_of(s, SceneSpace.box(1.0))
+    np.testing.assert_allclose(f.log_density(), s, rtol=1e-4, atol=1e-4)
+    np.testing.assert_allclose(f.color_logits(), np.log(0.25 / 0.75), atol=1e-5)
+    assert f.surface_level(0.5) == 0.0  # softplus(0) = ln 2: one voxel half opaque
+
+
+def test_the_surface_sits_where_the_trained_field_crosses_the_level() -> None:
+    """Between nodes of s = -10 and s = 5 the field (softplus after trilinear) is half
+    opaque per voxel at s = 0, 2/3 of the way; σ itself, linear between the nodes, crosses
+    that density at 1/7: marching cubes must run on ``log_density``."""
+    from nerfhub.offline.surface import extract_surface
+
+    res = 8
+    s = np.full((res, res, res), -10.0)
+    s[4:] = 5.0  # the step lies between nodes 3 and 4 along x
+    space = SceneSpace.box(1.0)
+    f = field_of(s, space)
+    verts, _ = extract_surface(f.log_density(), space, f.surface_level(0.5))
+    node = (verts[:, 0] + 1.0) / 2.0 * (res - 1)  # world x back to node units
+    np.testing.assert_allclose(node, 3.0 + 2.0 / 3.0, atol=1e-3)
+    naive, _ = extract_surface(f.density, space, -np.log(0.5) / f.voxel)
+    assert abs(float(np.median((naive[:, 0] + 1.0) / 2.0 * (res - 1))) - (3.0 + 1.0 / 7.0)) < 0.02
