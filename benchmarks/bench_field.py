@@ -61,8 +61,8 @@ def test_psnr(result: field.FieldResult, scene: Path, downscale: int) -> float:
     space, res = result.space, result.resolution
     step = 0.5 * result.voxel
     # the grids as training interpolates them (softplus and sigmoid after the trilinear
-    # interpolation): σ and RGB interpolated themselves rendered lego's field at 26.2 dB
-    # where it trained to 29.4 (2026-12-19)
+    # interpolation): σ and RGB interpolated themselves rendered lego's default field at
+    # 24.9 dB on its 25 test views, as trained 29.0 dB (2026-12-19)
     grid = jnp.asarray(
         np.concatenate(
             [result.log_density().reshape(-1, 1), result.color_logits().reshape(-1, 3)], axis=1

@@ -116,8 +116,8 @@ class FieldResult:
         DVGO), so a surface in a cell sits where *this* crosses the level: between nodes
         of s = -10 and s = 5, opacity 0.5 per voxel (s = 0) lies 2/3 of the way, where
         σ itself, interpolated linearly, crosses it at 1/7 — half a voxel off. Marching
-        cubes and every render of the field use this grid (lego: the field's 25 test views
-        26.2 dB with σ interpolated, 29.4 dB as trained; the issue #3 note of 2026-12-19)."""
+        cubes and every render of the field use this grid (lego at 200²: the field's 25
+        test views 24.9 dB with σ and RGB interpolated, 29.0 dB as trained; 2026-12-19)."""
         x = np.maximum(self.density.astype(np.float64) * self.voxel, 1e-30)
         return (x + np.log(-np.expm1(-x))).astype(np.float32)  # softplus⁻¹, overflow-free
 
