@@ -64,6 +64,10 @@ class FieldConfig:
     occupancy_every: int = 100
     seed: int = 0
     checkpoint_every: int = 200
+    #: weight of the mean binary entropy of every sample's opacity in the fine phase (0 =
+    #: off): pushes the density towards empty or opaque cells, a surface rather than the
+    #: semi-transparent shells a volume-rendered grid settles into, before marching cubes
+    opacity_entropy_weight: float = 0.0
     #: steps of the binarized phase after the fine one (MobileNeRF's stage 2, our way): the
     #: opacity of every sample is thresholded with a straight-through estimator, so the field
     #: must explain the images with hard surfaces — the ones the mesh will have — and its
@@ -80,6 +84,10 @@ class FieldConfig:
                 raise InputError(f"field.{name} must be >= 1")
         if self.coarse_steps < 0 or self.fine_steps < 0 or self.binary_steps < 0:
             raise InputError("field step counts must be >= 0")
+        if self.opacity_entropy_weight < 0:
+            raise InputError(
+                f"field.opacity_entropy_weight must be >= 0, got {self.opacity_entropy_weight}"
+            )
         if self.tv_weight < 0:
             raise InputError(f"field.tv_weight must be >= 0, got {self.tv_weight}")
         if not 0.0 < self.binary_alpha < 1.0:
@@ -280,7 +288,9 @@ def composite(
 
 
 @functools.lru_cache(maxsize=8)
-def _make_step(res: int, shift: float, tv_weight: float, hard: float = 0.0) -> Callable[..., Any]:
+def _make_step(
+    res: int, shift: float, tv_weight: float, hard: float = 0.0, entropy_weight: float = 0.0
+) -> Callable[..., Any]:
     """The jitted sparse Adam step for one grid size (cached: a resumed or repeated run in
     the same process does not recompile). The learning rate is an argument, so the optimizer
     state holds no schedule and checkpoints stay plain arrays.
@@ -292,7 +302,8 @@ def _make_step(res: int, shift: float, tv_weight: float, hard: float = 0.0) -> C
     untouched node keeps its value instead of coasting on its momentum (lazy Adam, as
     sparse-voxel fields train: DVGO, Plenoxels).
 
-    ``hard``: the binarization threshold of ``composite`` (0 = continuous opacity)."""
+    ``hard``: the binarization threshold of ``composite`` (0 = continuous opacity);
+    ``entropy_weight``: of the samples' mean opacity entropy (``FieldConfig``)."""
     import jax
     import jax.numpy as jnp
     import optax
@@ -300,15 +311,22 @@ def _make_step(res: int, shift: float, tv_weight: float, hard: float = 0.0) -> C
     tv_norm = float((res - 1) * res * res)  # the dense TV's mean over each axis' pairs
 
     def render(vals: Any, lookup: Any, batch: dict[str, Any], n_rays: int) -> Any:
-        """The continuous render, and the binarized one when ``hard`` (else None)."""
+        """The continuous render, the binarized one when ``hard`` (else None), and the
+        samples' mean opacity entropy (0 without ``entropy_weight``)."""
         raw = _trilinear(vals, batch["pts"], res, lookup)
         sigma_delta = jax.nn.softplus(raw[:, 0] + shift) * batch["delta"]
         rgb = jax.nn.sigmoid(raw[:, 1:])
         ray, start = batch["ray"], batch["start"]
         soft = composite(sigma_delta, rgb, ray, start, n_rays)
+        entropy: Any = 0.0
+        if entropy_weight > 0.0:
+            a = jnp.clip(1.0 - jnp.exp(-sigma_delta), 1e-6, 1.0 - 1e-6)
+            h = -(a * jnp.log(a) + (1.0 - a) * jnp.log(1.0 - a))
+            real = (batch["delta"] > 0).astype(h.dtype)  # padding samples have delta 0
+            entropy = jnp.sum(h * real) / jnp.maximum(jnp.sum(real), 1.0)
         if hard <= 0.0:
-            return soft, None
-        return soft, composite(sigma_delta, rgb, ray, start, n_rays, hard)
+            return soft, None, entropy
+        return soft, composite(sigma_delta, rgb, ray, start, n_rays, hard), entropy
 
     def tv(vals: Any, act: dict[str, Any]) -> Any:
         """Σ of squared neighbour differences of the raw density over every pair with an
@@ -322,7 +340,7 @@ def _make_step(res: int, shift: float, tv_weight: float, hard: float = 0.0) -> C
 
     def loss_fn(vals: Any, batch: dict[str, Any], act: dict[str, Any]) -> Any:
         n_rays = batch["target"].shape[0]
-        soft, binary = render(vals, act.get("lookup"), batch, n_rays)
+        soft, binary, entropy = render(vals, act.get("lookup"), batch, n_rays)
 
         def mse_of(rgb: Any) -> Any:
             err = ((rgb - batch["target"]) ** 2).mean(-1) * batch["ray_mask"]
@@ -332,6 +350,7 @@ def _make_step(res: int, shift: float, tv_weight: float, hard: float = 0.0) -> C
         # tv_weight 0 leaves the TV term out of the graph (a 0 × TV would still cost its
         # gathers and scatters: 23 % of lego's sparse step at 825k active nodes)
         reg = tv_weight * tv(vals, act) if tv_weight > 0 else 0.0
+        reg = reg + entropy_weight * entropy
         if binary is None:
             return mse + reg, mse
         # binarized phase: the hard render's loss, plus the continuous one that keeps the
@@ -648,7 +667,9 @@ def train_field(
         else:
             count, mu, nu = 0, np.zeros_like(grid_np), np.zeros_like(grid_np)
         grid_np = np.array(grid_np, np.float32)  # writable: the active rows sync into it
-        train_step = _make_step(res, config.density_shift, config.tv_weight, hard_alpha)
+        # the opacity entropy acts on the fine grid only (the coarse one seeds it)
+        entropy = config.opacity_entropy_weight if res == config.resolution else 0.0
+        train_step = _make_step(res, config.density_shift, config.tv_weight, hard_alpha, entropy)
         hull = None if alphas is None else _hull_at(space, res, cameras, alphas)
         if occ is None:
             occ = _occupancy(grid_np, res, config, hull)

@@ -343,3 +343,37 @@ def test_a_zero_tv_weight_steps_on_the_render_loss_alone(scene: SceneDataset) ->
     # TV acts on the density only: the colour channels' updates agree, the density's do not
     np.testing.assert_allclose(out[0.0][0][:, 1:], out[0.5][0][:, 1:], rtol=1e-5, atol=1e-6)
     assert not np.allclose(out[0.0][0][:, 0], out[0.5][0][:, 0])
+
+
+def test_the_opacity_entropy_sharpens_the_density_only(scene: SceneDataset) -> None:
+    """``opacity_entropy_weight`` adds the samples' mean opacity entropy: the reported loss
+    stays the render's, colour updates are unchanged, and a sample half opaque is pushed
+    off 0.5 (its density's update differs)."""
+    import jax.numpy as jnp
+    import optax
+
+    from nerfhub.offline.field import _make_step
+
+    cams, images, alphas = inputs(scene)
+    space, res = SceneSpace.box(), 12
+    rays = RaySet.build(space, cams, images)
+    occ = visual_hull(space, res, cams, alphas, dilate=1)
+    rng = np.random.default_rng(6)
+    batch = pack_samples(rays, rng.integers(0, len(rays), 256), occ, space, 3.0 / (res - 1), rng)
+    grid = rng.normal(size=(res**3, 4)).astype(np.float32)
+    out = {}
+    for w in (0.0, 0.5):
+        vals = jnp.asarray(grid)
+        state = optax.scale_by_adam().init(vals)
+        new, _, mse = _make_step(res, -2.0, 0.0, 0.0, w)(vals, state, batch, {}, np.float32(0.1))
+        out[w] = (np.asarray(new), float(mse))
+    assert out[0.0][1] == pytest.approx(out[0.5][1])
+    np.testing.assert_allclose(out[0.0][0][:, 1:], out[0.5][0][:, 1:], rtol=1e-5, atol=1e-6)
+    assert not np.allclose(out[0.0][0][:, 0], out[0.5][0][:, 0])
+
+
+def test_a_negative_opacity_entropy_weight_is_rejected() -> None:
+    from nerfhub.offline.field import FieldConfig
+
+    with pytest.raises(InputError, match="opacity_entropy_weight"):
+        FieldConfig(opacity_entropy_weight=-1.0).validate()
