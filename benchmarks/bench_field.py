@@ -18,6 +18,11 @@ rendered, 0.5 voxel apart whatever the training spacing) and the active fraction
   25.04 dB, test PSNR 21.29 / 21.37 dB; lego, 200 + 600 steps: 225 s / 146 s, training
   PSNR 22.98 / 23.07 dB, test PSNR (25 views) 23.815 / 23.823 dB, so the default preset
   samples synthetic scenes one voxel apart too.
+
+The test PSNRs above were rendered with σ and RGB interpolated themselves; since 2026-12-19
+the field is rendered as it trains (softplus and sigmoid after the interpolation), which
+scores lego's default field 29.0 dB where the old render gave 24.9: compare figures of one
+render only.
 """
 
 from __future__ import annotations
