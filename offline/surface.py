@@ -10,7 +10,7 @@ then drops the quads no training ray sees before baking a texture patch per quad
 optimization needs GPU days. On a CPU we instead
 
 1. run marching cubes (Lorensen & Cline 1987; scikit-image's Lewiner variant) on the
-   trained density at a fixed level (``extract_surface``),
+   trained density, before its activation, at a fixed level (``extract_surface``),
 2. drop the triangles no training camera sees, MobileNeRF's visibility culling of quads
    (``visible_faces``: every triangle that wins at least one sample of the 2×
    supersampled G-buffer of some training view is kept),
@@ -58,7 +58,9 @@ def extract_surface(density: NDArray[Any], space: SceneSpace, level: float) -> t
     """The ``level`` iso-surface of a node-centred density grid, in world coordinates.
 
     Args:
-        density: σ ≥ 0 on the grid nodes, (R, R, R) indexed ``[ix, iy, iz]``.
+        density: a grid increasing with the density on the grid nodes, (R, R, R) indexed
+            ``[ix, iy, iz]``: σ, or what training interpolates (``FieldResult.log_density``,
+            which the build uses: linear between nodes as the trained field is).
         space: the scene space the grid's unit cube spans.
         level: the density the surface passes through.
 
