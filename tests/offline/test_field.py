@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from dataclasses import replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -317,9 +318,9 @@ def test_the_hull_box_keeps_the_space_when_the_masks_see_nothing() -> None:
         hull_box(SceneSpace.ndc(100.0, 100.0, 64.0, 64.0), cams, masks)
 
 
-def test_a_zero_tv_weight_steps_on_the_render_loss_alone(scene: SceneDataset) -> None:
-    """tv_weight 0 (the default preset's synthetic fields) leaves the TV term out: the same
-    render loss, and an update that differs from a TV step's only through TV."""
+def _one_step(scene: SceneDataset, seed: int, **step: Any) -> tuple[np.ndarray, float]:
+    """One ``_make_step(12, -2.0, **step)`` from a random 12-node grid on a batch of the
+    scene's rays: the updated grid and the reported loss."""
     import jax.numpy as jnp
     import optax
 
@@ -329,15 +330,19 @@ def test_a_zero_tv_weight_steps_on_the_render_loss_alone(scene: SceneDataset) ->
     space, res = SceneSpace.box(), 12
     rays = RaySet.build(space, cams, images)
     occ = visual_hull(space, res, cams, alphas, dilate=1)
-    rng = np.random.default_rng(5)
+    rng = np.random.default_rng(seed)
     batch = pack_samples(rays, rng.integers(0, len(rays), 256), occ, space, 3.0 / (res - 1), rng)
-    grid = rng.normal(size=(res**3, 4)).astype(np.float32)
-    out = {}
-    for tv in (0.0, 0.5):
-        vals = jnp.asarray(grid)
-        state = optax.scale_by_adam().init(vals)
-        new, _, mse = _make_step(res, -2.0, tv)(vals, state, batch, {}, np.float32(0.1))
-        out[tv] = (np.asarray(new), float(mse))
+    vals = jnp.asarray(rng.normal(size=(res**3, 4)).astype(np.float32))
+    state = optax.scale_by_adam().init(vals)
+    new, _, mse = _make_step(res, -2.0, **step)(vals, state, batch, {}, np.float32(0.1))
+    return np.asarray(new), float(mse)
+
+
+def test_a_zero_tv_weight_steps_on_the_render_loss_alone(scene: SceneDataset) -> None:
+    """tv_weight 0 (the default preset's synthetic fields) leaves the TV term out: the same
+    render loss, and an update that differs from a TV step's only through TV."""
+
+    out = {tv: _one_step(scene, 5, tv_weight=tv) for tv in (0.0, 0.5)}
     assert out[0.0][1] == pytest.approx(out[0.5][1])  # the reported loss is the render's
     assert np.isfinite(out[0.0][0]).all()
     # TV acts on the density only: the colour channels' updates agree, the density's do not
@@ -349,24 +354,8 @@ def test_the_opacity_entropy_sharpens_the_density_only(scene: SceneDataset) -> N
     """``opacity_entropy_weight`` adds the samples' mean opacity entropy: the reported loss
     stays the render's, colour updates are unchanged, and a sample half opaque is pushed
     off 0.5 (its density's update differs)."""
-    import jax.numpy as jnp
-    import optax
 
-    from nerfhub.offline.field import _make_step
-
-    cams, images, alphas = inputs(scene)
-    space, res = SceneSpace.box(), 12
-    rays = RaySet.build(space, cams, images)
-    occ = visual_hull(space, res, cams, alphas, dilate=1)
-    rng = np.random.default_rng(6)
-    batch = pack_samples(rays, rng.integers(0, len(rays), 256), occ, space, 3.0 / (res - 1), rng)
-    grid = rng.normal(size=(res**3, 4)).astype(np.float32)
-    out = {}
-    for w in (0.0, 0.5):
-        vals = jnp.asarray(grid)
-        state = optax.scale_by_adam().init(vals)
-        new, _, mse = _make_step(res, -2.0, 0.0, 0.0, w)(vals, state, batch, {}, np.float32(0.1))
-        out[w] = (np.asarray(new), float(mse))
+    out = {w: _one_step(scene, 6, tv_weight=0.0, entropy_weight=w) for w in (0.0, 0.5)}
     assert out[0.0][1] == pytest.approx(out[0.5][1])
     np.testing.assert_allclose(out[0.0][0][:, 1:], out[0.5][0][:, 1:], rtol=1e-5, atol=1e-6)
     assert not np.allclose(out[0.0][0][:, 0], out[0.5][0][:, 0])
