@@ -64,9 +64,10 @@ class FieldConfig:
     occupancy_every: int = 100
     seed: int = 0
     checkpoint_every: int = 200
-    #: weight of the mean binary entropy of every sample's opacity in the fine phase (0 =
-    #: off): pushes the density towards empty or opaque cells, a surface rather than the
-    #: semi-transparent shells a volume-rendered grid settles into, before marching cubes
+    #: weight of the mean binary entropy of every sample's opacity at the fine resolution
+    #: (the fine and binarized phases; 0 = off): pushes the density towards empty or
+    #: opaque cells, a surface rather than the semi-transparent shells a volume-rendered
+    #: grid settles into, before marching cubes
     opacity_entropy_weight: float = 0.0
     #: steps of the binarized phase after the fine one (MobileNeRF's stage 2, our way): the
     #: opacity of every sample is thresholded with a straight-through estimator, so the field
@@ -667,7 +668,7 @@ def train_field(
         else:
             count, mu, nu = 0, np.zeros_like(grid_np), np.zeros_like(grid_np)
         grid_np = np.array(grid_np, np.float32)  # writable: the active rows sync into it
-        # the opacity entropy acts on the fine grid only (the coarse one seeds it)
+        # the opacity entropy acts on the fine grid only (fine and binarized phases)
         entropy = config.opacity_entropy_weight if res == config.resolution else 0.0
         train_step = _make_step(res, config.density_shift, config.tv_weight, hard_alpha, entropy)
         hull = None if alphas is None else _hull_at(space, res, cameras, alphas)
