@@ -158,10 +158,28 @@ def main(argv: list[str] | None = None) -> int:
     text = text.replace(str(ROOT.parent) + "/", "../").replace(str(ROOT) + "/", "")
     (ROOT / "benchmarks" / "results" / "training.json").write_text(text)
     md = markdown(results, command)
-    (ROOT / "docs" / "results").mkdir(parents=True, exist_ok=True)
-    (ROOT / "docs" / "results" / "training.md").write_text(md)
+    path = ROOT / "docs" / "results" / "training.md"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    old = path.read_text() if path.exists() else ""
+    path.write_text(with_table(old, md))
     print(md)
     return 0
+
+
+BEGIN, END = "<!-- bench_training: begin -->", "<!-- bench_training: end -->"
+
+
+def with_table(old: str, table: str) -> str:
+    """``docs/results/training.md`` with ``table`` in place of the last one: the text between
+    the markers is replaced, everything around it (the hand-written history) kept; a file
+    without markers keeps its old text below the new table, under "Earlier runs"."""
+    block = f"{BEGIN}\n{table}{END}\n"
+    if BEGIN in old and END in old:
+        head, rest = old.split(BEGIN, 1)
+        return head + block + rest.split(END, 1)[1].lstrip("\n")
+    if not old.strip():
+        return block
+    return f"{block}\n## Earlier runs\n\n{old}"
 
 
 if __name__ == "__main__":

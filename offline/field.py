@@ -69,6 +69,11 @@ class FieldConfig:
     #: opaque cells, a surface rather than the semi-transparent shells a volume-rendered
     #: grid settles into, before marching cubes
     opacity_entropy_weight: float = 0.0
+    #: weight of the squared error between each ray's accumulated opacity and the training
+    #: mask's alpha (synthetic scenes, every phase; 0 = off): composited over white, a
+    #: light surface can be explained by a darker, half-transparent one, which a mesh with
+    #: binary alpha cannot show; the masks say the surface is opaque
+    mask_weight: float = 0.0
     #: steps of the binarized phase after the fine one (MobileNeRF's stage 2, our way): the
     #: opacity of every sample is thresholded with a straight-through estimator, so the field
     #: must explain the images with hard surfaces — the ones the mesh will have — and its
@@ -91,6 +96,8 @@ class FieldConfig:
             )
         if self.tv_weight < 0:
             raise InputError(f"field.tv_weight must be >= 0, got {self.tv_weight}")
+        if self.mask_weight < 0:
+            raise InputError(f"field.mask_weight must be >= 0, got {self.mask_weight}")
         if not 0.0 < self.binary_alpha < 1.0:
             raise InputError(f"field.binary_alpha must be in (0, 1), got {self.binary_alpha}")
         if not 0 < self.step_voxels <= 4 or self.lr <= 0:
@@ -153,9 +160,16 @@ class RaySet:
     t0: F32  # (N,)
     t1: F32  # (N,)
     target: F32  # (N, 3)
+    alpha: F32 | None = None  # (N,) the masks' alpha, when the opacity is trained to them
 
     @classmethod
-    def build(cls, space: SceneSpace, cameras: list[Camera], images: list[F32]) -> RaySet:
+    def build(
+        cls,
+        space: SceneSpace,
+        cameras: list[Camera],
+        images: list[F32],
+        alphas: list[F32] | None = None,
+    ) -> RaySet:
         os_, ds, t0s, t1s, rgbs = [], [], [], [], []
         for cam, img in zip(cameras, images, strict=True):
             d = cam.pixel_directions().reshape(-1, 3)
@@ -166,7 +180,10 @@ class RaySet:
             t0s.append(t0.astype(np.float32))
             t1s.append(t1.astype(np.float32))
             rgbs.append(np.asarray(img, np.float32).reshape(-1, 3))
-        return cls(*(np.concatenate(a) for a in (os_, ds, t0s, t1s, rgbs)))
+        alpha = None
+        if alphas is not None:
+            alpha = np.concatenate([np.asarray(a, np.float32).reshape(-1) for a in alphas])
+        return cls(*(np.concatenate(a) for a in (os_, ds, t0s, t1s, rgbs)), alpha=alpha)
 
     def __len__(self) -> int:
         return int(self.origins.shape[0])
@@ -253,7 +270,13 @@ def _trilinear(grid: Any, pts: Any, res: int, lookup: Any = None) -> Any:
 
 
 def composite(
-    sigma_delta: Any, rgb: Any, ray: Any, start: Any, n_rays: int, hard: float = 0.0
+    sigma_delta: Any,
+    rgb: Any,
+    ray: Any,
+    start: Any,
+    n_rays: int,
+    hard: float = 0.0,
+    with_opacity: bool = False,
 ) -> Any:
     """Volume rendering of flat samples sorted by ray over a white background.
 
@@ -262,6 +285,7 @@ def composite(
     a segmented exclusive scan. ``hard`` > 0 binarizes every sample's opacity at that
     threshold with a straight-through estimator (forward 0 or 1, backward the identity):
     MobileNeRF's binarized training, a ray then shows the colour of its first opaque sample.
+    ``with_opacity``: also return each ray's accumulated opacity, (n_rays,).
     """
     import jax
     import jax.numpy as jnp
@@ -285,12 +309,18 @@ def composite(
         w = soft * jnp.exp(-(inclusive - sigma_delta))
     colour = jax.ops.segment_sum(w[:, None] * rgb, ray, num_segments=n_rays)
     acc = jax.ops.segment_sum(w, ray, num_segments=n_rays)
-    return colour + (1.0 - acc)[:, None]
+    out = colour + (1.0 - acc)[:, None]
+    return (out, acc) if with_opacity else out
 
 
 @functools.lru_cache(maxsize=8)
 def _make_step(
-    res: int, shift: float, tv_weight: float, hard: float = 0.0, entropy_weight: float = 0.0
+    res: int,
+    shift: float,
+    tv_weight: float,
+    hard: float = 0.0,
+    entropy_weight: float = 0.0,
+    mask_weight: float = 0.0,
 ) -> Callable[..., Any]:
     """The jitted sparse Adam step for one grid size (cached: a resumed or repeated run in
     the same process does not recompile). The learning rate is an argument, so the optimizer
@@ -304,7 +334,8 @@ def _make_step(
     sparse-voxel fields train: DVGO, Plenoxels).
 
     ``hard``: the binarization threshold of ``composite`` (0 = continuous opacity);
-    ``entropy_weight``: of the samples' mean opacity entropy (``FieldConfig``)."""
+    ``entropy_weight``: of the samples' mean opacity entropy; ``mask_weight``: of the rays'
+    opacity error against the batch's ``alpha`` (``FieldConfig``)."""
     import jax
     import jax.numpy as jnp
     import optax
@@ -312,13 +343,14 @@ def _make_step(
     tv_norm = float((res - 1) * res * res)  # the dense TV's mean over each axis' pairs
 
     def render(vals: Any, lookup: Any, batch: dict[str, Any], n_rays: int) -> Any:
-        """The continuous render, the binarized one when ``hard`` (else None), and the
-        samples' mean opacity entropy (0 without ``entropy_weight``)."""
+        """The continuous render, the binarized one when ``hard`` (else None), the
+        samples' mean opacity entropy (0 without ``entropy_weight``) and the rays'
+        accumulated opacity."""
         raw = _trilinear(vals, batch["pts"], res, lookup)
         sigma_delta = jax.nn.softplus(raw[:, 0] + shift) * batch["delta"]
         rgb = jax.nn.sigmoid(raw[:, 1:])
         ray, start = batch["ray"], batch["start"]
-        soft = composite(sigma_delta, rgb, ray, start, n_rays)
+        soft, opacity = composite(sigma_delta, rgb, ray, start, n_rays, with_opacity=True)
         entropy: Any = 0.0
         if entropy_weight > 0.0:
             a = jnp.clip(1.0 - jnp.exp(-sigma_delta), 1e-6, 1.0 - 1e-6)
@@ -326,8 +358,8 @@ def _make_step(
             real = (batch["delta"] > 0).astype(h.dtype)  # padding samples have delta 0
             entropy = jnp.sum(h * real) / jnp.maximum(jnp.sum(real), 1.0)
         if hard <= 0.0:
-            return soft, None, entropy
-        return soft, composite(sigma_delta, rgb, ray, start, n_rays, hard), entropy
+            return soft, None, entropy, opacity
+        return soft, composite(sigma_delta, rgb, ray, start, n_rays, hard), entropy, opacity
 
     def tv(vals: Any, act: dict[str, Any]) -> Any:
         """Σ of squared neighbour differences of the raw density over every pair with an
@@ -341,17 +373,21 @@ def _make_step(
 
     def loss_fn(vals: Any, batch: dict[str, Any], act: dict[str, Any]) -> Any:
         n_rays = batch["target"].shape[0]
-        soft, binary, entropy = render(vals, act.get("lookup"), batch, n_rays)
+        soft, binary, entropy, opacity = render(vals, act.get("lookup"), batch, n_rays)
+        n_kept = jnp.maximum(batch["ray_mask"].sum(), 1.0)
 
         def mse_of(rgb: Any) -> Any:
             err = ((rgb - batch["target"]) ** 2).mean(-1) * batch["ray_mask"]
-            return err.sum() / jnp.maximum(batch["ray_mask"].sum(), 1.0)
+            return err.sum() / n_kept
 
         mse = mse_of(soft)
         # tv_weight 0 leaves the TV term out of the graph (a 0 × TV would still cost its
         # gathers and scatters: 23 % of lego's sparse step at 825k active nodes)
         reg = tv_weight * tv(vals, act) if tv_weight > 0 else 0.0
         reg = reg + entropy_weight * entropy
+        if mask_weight > 0.0:
+            miss = (opacity - batch["alpha"]) ** 2 * batch["ray_mask"]
+            reg = reg + mask_weight * miss.sum() / n_kept
         if binary is None:
             return mse + reg, mse
         # binarized phase: the hard render's loss, plus the continuous one that keeps the
@@ -539,7 +575,8 @@ def pack_samples(
     (``step_voxels``): the grid stores density per voxel, as DVGO does, so that opacity is
     reachable in a few Adam steps whatever the resolution.
     Returns ``pts`` (M, 3) unit coords, ``delta`` (M,), ``ray`` (M,) ray slot, ``start``
-    (M,) 1 at each ray's first sample, ``target`` (B', 3) and ``ray_mask`` (B',).
+    (M,) 1 at each ray's first sample, ``target`` (B', 3) and ``ray_mask`` (B',), and
+    ``alpha`` (B',) the rays' mask values when ``rays`` carries them.
     """
     o, d = rays.origins[idx], rays.dirs[idx]
     t0, t1 = _clip_to_occupied(o, d, rays.t0[idx], rays.t1[idx], occ, space)
@@ -586,7 +623,7 @@ def pack_samples(
     target[:n_rays] = rays.target[idx[keep]]
     ray_mask = np.zeros(nb, np.float32)
     ray_mask[:n_rays] = 1.0
-    return {
+    out = {
         "pts": out_pts,
         "delta": delta,
         "ray": ray,
@@ -594,6 +631,11 @@ def pack_samples(
         "target": target,
         "ray_mask": ray_mask,
     }
+    if rays.alpha is not None:
+        alpha = np.zeros(nb, np.float32)
+        alpha[:n_rays] = rays.alpha[idx[keep]]
+        out["alpha"] = alpha
+    return out
 
 
 # -- training -----------------------------------------------------------------------------
@@ -616,16 +658,21 @@ def train_field(
     config: FieldConfig,
     *,
     alphas: list[F32] | None = None,
+    opacity: list[F32] | None = None,
     progress: Callable[[int, int, dict[str, Any]], None] | None = None,
     checkpointer: Checkpointer | None = None,
 ) -> FieldResult:
     """Fit the grid field to posed images (paper §4 stage "continuous training", our way).
 
-    ``alphas`` (synthetic scenes' masks) seed the occupancy with the visual hull.
+    ``alphas`` (synthetic scenes' masks) seed the occupancy with the visual hull;
+    ``opacity`` (per image, (H, W)) is what each ray's accumulated opacity is trained
+    towards with ``config.mask_weight``: the masks of a synthetic scene, all ones for a
+    photograph (something opaque is behind every pixel); None leaves opacity to the colours.
     """
     config.validate()
     t_start = time.perf_counter()
-    rays = RaySet.build(space, cameras, images)
+    with_masks = opacity is not None and config.mask_weight > 0.0
+    rays = RaySet.build(space, cameras, images, opacity if with_masks else None)
     if not np.any(rays.t1 > rays.t0):
         raise InputError("no training ray crosses the scene bounds: check the poses and bounds")
     # the sample opacity equal to a per-voxel opacity of binary_alpha (samples are
@@ -670,7 +717,14 @@ def train_field(
         grid_np = np.array(grid_np, np.float32)  # writable: the active rows sync into it
         # the opacity entropy acts on the fine grid only (fine and binarized phases)
         entropy = config.opacity_entropy_weight if res == config.resolution else 0.0
-        train_step = _make_step(res, config.density_shift, config.tv_weight, hard_alpha, entropy)
+        train_step = _make_step(
+            res,
+            config.density_shift,
+            config.tv_weight,
+            hard_alpha,
+            entropy,
+            config.mask_weight if with_masks else 0.0,
+        )
         hull = None if alphas is None else _hull_at(space, res, cameras, alphas)
         if occ is None:
             occ = _occupancy(grid_np, res, config, hull)

@@ -130,7 +130,16 @@ class TrainConfig:
 # 22.68/23.66/23.97/24.03 -> 23.33/23.73/23.86/23.87 dB and progressive w16 - baseline
 # -0.81 -> -0.16 dB; fern 18.15/18.55/18.62/18.58 -> 18.37/18.56/18.61/18.59 dB, -0.36 ->
 # -0.14 dB; the same 8,500 texel steps
-_BASE = TrainConfig(texels=TexelTrainConfig(smooth_weight=0.3, width_sampling="inverse"))
+# Field opacity trained to the masks (photographs: to 1), field.mask_weight 0.1: lego at
+# 200², the default preset from scratch side by side with the same code at 0 (2026-12-19,
+# issue #3 note): w16/32/48/64 25.06/25.38/25.46/25.44 -> 27.95/28.22/28.32/28.31 dB, SSIM
+# w64 0.883 -> 0.935 — without it the field drew the light base plate as a darker,
+# half-transparent sheet over the white background, which the binary-alpha mesh showed
+# full of holes
+_BASE = TrainConfig(
+    field=FieldConfig(mask_weight=0.1),
+    texels=TexelTrainConfig(smooth_weight=0.3, width_sampling="inverse"),
+)
 
 PRESETS: dict[str, TrainConfig] = {
     "tiny": replace(

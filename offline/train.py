@@ -160,12 +160,18 @@ def _stage_field(
     cameras = [f.camera for f in train.frames]
     if alphas is not None and config.synthetic_box == "hull":
         space = hull_box(space, cameras, alphas)
+    # the opacity every ray should reach (field.mask_weight): a synthetic scene's masks; a
+    # photograph is opaque everywhere; a synthetic scene without masks says nothing
+    opacity = alphas
+    if ds.scene_type == "forward":
+        opacity = [np.ones(img.shape[:2], np.float32) for img in train.images]
     result = train_field(
         space,
         cameras,
         list(train.images),
         field_config(config, ds.scene_type),
         alphas=alphas,
+        opacity=opacity,
         progress=lambda i, n, info: progress("field", i, n, info),
         checkpointer=Checkpointer(work, "field"),
     )

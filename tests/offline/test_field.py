@@ -318,9 +318,12 @@ def test_the_hull_box_keeps_the_space_when_the_masks_see_nothing() -> None:
         hull_box(SceneSpace.ndc(100.0, 100.0, 64.0, 64.0), cams, masks)
 
 
-def _one_step(scene: SceneDataset, seed: int, **step: Any) -> tuple[np.ndarray, float]:
+def _one_step(
+    scene: SceneDataset, seed: int, masks: bool = False, **step: Any
+) -> tuple[np.ndarray, float]:
     """One ``_make_step(12, -2.0, **step)`` from a random 12-node grid on a batch of the
-    scene's rays: the updated grid and the reported loss."""
+    scene's rays (carrying the masks' alpha with ``masks``): the updated grid and the
+    reported loss."""
     import jax.numpy as jnp
     import optax
 
@@ -328,7 +331,7 @@ def _one_step(scene: SceneDataset, seed: int, **step: Any) -> tuple[np.ndarray, 
 
     cams, images, alphas = inputs(scene)
     space, res = SceneSpace.box(), 12
-    rays = RaySet.build(space, cams, images)
+    rays = RaySet.build(space, cams, images, alphas if masks else None)
     occ = visual_hull(space, res, cams, alphas, dilate=1)
     rng = np.random.default_rng(seed)
     batch = pack_samples(rays, rng.integers(0, len(rays), 256), occ, space, 3.0 / (res - 1), rng)
@@ -366,3 +369,93 @@ def test_a_negative_opacity_entropy_weight_is_rejected() -> None:
 
     with pytest.raises(InputError, match="opacity_entropy_weight"):
         FieldConfig(opacity_entropy_weight=-1.0).validate()
+
+
+def test_packed_batches_carry_the_kept_rays_mask_alpha(scene: SceneDataset) -> None:
+    cams, images, alphas = inputs(scene)
+    space = SceneSpace.box()
+    rays = RaySet.build(space, cams, images, alphas)
+    assert rays.alpha is not None
+    assert rays.alpha.shape == (len(rays),)
+    occ = visual_hull(space, 24, cams, alphas, dilate=1)
+    rng = np.random.default_rng(3)
+    idx = rng.integers(0, len(rays), 512)
+    b = pack_samples(rays, idx, occ, space, 0.05, rng)
+    kept = int(b["ray_mask"].sum())
+    assert kept > 0
+    assert "alpha" in b
+    # the alpha rows are the target rows' rays: carry each ray's index as its target
+    coded = replace(rays, target=np.repeat(np.arange(len(rays), dtype=np.float32)[:, None], 3, 1))
+    c = pack_samples(coded, idx, occ, space, 0.05, np.random.default_rng(3))
+    kept = int(c["ray_mask"].sum())
+    rows = c["target"][:kept, 0].astype(np.int64)
+    np.testing.assert_array_equal(c["alpha"][:kept], rays.alpha[rows])
+    assert c["alpha"][kept:].sum() == 0.0  # padding slots
+    assert "alpha" not in pack_samples(
+        RaySet.build(space, cams, images), idx, occ, space, 0.05, rng
+    )
+
+
+def test_composite_reports_each_rays_accumulated_opacity() -> None:
+    sd = np.array([0.5, 1.0, 0.2, 0.0, 2.0], np.float32)
+    rgb = np.full((5, 3), 0.25, np.float32)
+    ray = np.array([0, 0, 0, 1, 2], np.int32)
+    start = np.array([1, 0, 0, 1, 1], np.float32)
+    out, acc = composite(sd, rgb, ray, start, 3, with_opacity=True)
+    expected = 1.0 - np.exp(-np.array([1.7, 0.0, 2.0]))
+    np.testing.assert_allclose(np.asarray(acc), expected, rtol=1e-5)
+    np.testing.assert_allclose(
+        np.asarray(out), (0.25 * expected + 1 - expected)[:, None].repeat(3, 1), rtol=1e-5
+    )
+
+
+def test_the_mask_loss_trains_the_density_only(scene: SceneDataset) -> None:
+    """``mask_weight`` adds the rays' squared opacity error against the masks: the reported
+    loss stays the render's, colour updates are unchanged, the density's differ; without
+    masks in the batch a zero weight is the plain step."""
+
+    out = {w: _one_step(scene, 7, masks=True, tv_weight=0.0, mask_weight=w) for w in (0.0, 0.5)}
+    assert out[0.0][1] == pytest.approx(out[0.5][1])
+    np.testing.assert_allclose(out[0.0][0][:, 1:], out[0.5][0][:, 1:], rtol=1e-5, atol=1e-6)
+    assert not np.allclose(out[0.0][0][:, 0], out[0.5][0][:, 0])
+    plain = _one_step(scene, 7, tv_weight=0.0)
+    np.testing.assert_allclose(plain[0], out[0.0][0], rtol=1e-6, atol=1e-7)
+
+
+def test_the_mask_loss_brings_the_opacity_to_the_masks(scene: SceneDataset) -> None:
+    """Steps with the mask loss end nearer the masks' opacity than steps without."""
+    import jax
+    import jax.numpy as jnp
+    import optax
+
+    from nerfhub.offline.field import _make_step, _trilinear
+
+    cams, images, alphas = inputs(scene)
+    space, res, shift = SceneSpace.box(), 12, -2.0
+    rays = RaySet.build(space, cams, images, alphas)
+    occ = visual_hull(space, res, cams, alphas, dilate=1)
+    rng = np.random.default_rng(8)
+    batch = pack_samples(rays, rng.integers(0, len(rays), 512), occ, space, 3.0 / (res - 1), rng)
+    kept = batch["ray_mask"] > 0
+    start = jnp.asarray(rng.normal(size=(res**3, 4)).astype(np.float32))
+    err = {}
+    for w in (0.0, 1.0):
+        vals = start
+        state = optax.scale_by_adam().init(vals)
+        step = _make_step(res, shift, 0.0, mask_weight=w)
+        for _ in range(40):
+            vals, state, _ = step(vals, state, batch, {}, np.float32(0.1))
+        raw = _trilinear(vals, batch["pts"], res)
+        sd = jax.nn.softplus(raw[:, 0] + shift) * batch["delta"]
+        n = batch["target"].shape[0]
+        _, acc = composite(sd, raw[:, 1:], batch["ray"], batch["start"], n, with_opacity=True)
+        err[w] = float(np.abs(np.asarray(acc) - batch["alpha"])[kept].mean())
+    # (0.147 -> 0.120: a 12³ grid cannot draw the masks' edges, whatever the weight)
+    assert err[1.0] < 0.9 * err[0.0], err
+
+
+def test_a_negative_mask_weight_is_rejected() -> None:
+    from nerfhub.offline.field import FieldConfig
+
+    with pytest.raises(InputError, match="mask_weight"):
+        FieldConfig(mask_weight=-0.1).validate()
