@@ -57,6 +57,11 @@ class TrainConfig:
     #: the term changed nothing measurable and cost a quarter of each step (below); fern's
     #: few views, which its field overfits, were not measured without it
     forward_tv_weight: float | None = None
+    #: ``field.mask_weight`` for forward-facing scenes (None: ``field.mask_weight``), whose
+    #: rays are pulled towards opacity 1. The presets set 0.1 here and 3.0 for synthetic
+    #: scenes: side by side from scratch (``default``, 2026-12-19, issue #3 note) fern w64
+    #: 18.47 / 19.86 / 18.84 dB at 0 / 0.1 / 1.0, lego 25.44 / 28.31 / 28.61 dB
+    forward_mask_weight: float | None = None
     #: the field's box for synthetic scenes with masks: ``bounds`` (NeRF-synthetic's nominal
     #: [-1.5, 1.5]³) or ``hull`` (the smallest cube holding the masks' visual hull,
     #: ``field.hull_box``: the same nodes, finer voxels). Lego, ``default`` otherwise, side by
@@ -98,10 +103,10 @@ class TrainConfig:
             raise InputError(
                 f"forward_step_voxels must be in (0, 4] or None, got {self.forward_step_voxels}"
             )
-        if self.forward_tv_weight is not None and self.forward_tv_weight < 0:
-            raise InputError(
-                f"forward_tv_weight must be >= 0 or None, got {self.forward_tv_weight}"
-            )
+        for name in ("forward_tv_weight", "forward_mask_weight"):
+            value = getattr(self, name)
+            if value is not None and value < 0:
+                raise InputError(f"{name} must be >= 0 or None, got {value}")
         if self.forward_fine_steps is not None and self.forward_fine_steps < 1:
             raise InputError(
                 f"forward_fine_steps must be >= 1 or None, got {self.forward_fine_steps}"
@@ -130,14 +135,15 @@ class TrainConfig:
 # 22.68/23.66/23.97/24.03 -> 23.33/23.73/23.86/23.87 dB and progressive w16 - baseline
 # -0.81 -> -0.16 dB; fern 18.15/18.55/18.62/18.58 -> 18.37/18.56/18.61/18.59 dB, -0.36 ->
 # -0.14 dB; the same 8,500 texel steps
-# Field opacity trained to the masks (photographs: to 1), field.mask_weight 0.1: lego at
-# 200², the default preset from scratch side by side with the same code at 0 (2026-12-19,
-# issue #3 note): w16/32/48/64 25.06/25.38/25.46/25.44 -> 27.95/28.22/28.32/28.31 dB, SSIM
-# w64 0.883 -> 0.935 — without it the field drew the light base plate as a darker,
-# half-transparent sheet over the white background, which the binary-alpha mesh showed
-# full of holes
+# Field opacity trained to the masks (photographs: to 1): field.mask_weight 3.0, forward
+# scenes 0.1. The default preset from scratch, one field per weight (2026-12-19, issue #3
+# note): lego w64 25.44 / 28.31 / 28.61 / 28.78 dB at 0 / 0.1 / 1.0 / 3.0 (SSIM 0.883 /
+# 0.935 / 0.942 / 0.942), fern 18.47 / 19.86 / 18.84 dB at 0 / 0.1 / 1.0. Without it
+# lego's field drew its light base plate as a darker, half-transparent sheet over the white
+# background, which the binary-alpha mesh showed full of holes (docs/training.md)
 _BASE = TrainConfig(
-    field=FieldConfig(mask_weight=0.1),
+    field=FieldConfig(mask_weight=3.0),
+    forward_mask_weight=0.1,
     texels=TexelTrainConfig(smooth_weight=0.3, width_sampling="inverse"),
 )
 

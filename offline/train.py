@@ -90,6 +90,7 @@ def stage_fingerprints(data_dir: Path, config: TrainConfig) -> dict[str, Any]:
         "forward_step_voxels": config.forward_step_voxels,
         "forward_fine_steps": config.forward_fine_steps,
         "forward_tv_weight": config.forward_tv_weight,
+        "forward_mask_weight": config.forward_mask_weight,
         "synthetic_box": config.synthetic_box,
         "field": asdict(config.field),
     }
@@ -129,7 +130,7 @@ def sync_work(work: Path, fingerprints: dict[str, Any], log: Callable[[str], Non
 
 def field_config(config: TrainConfig, scene_type: str) -> FieldConfig:
     """The field stage's settings for a scene type (``TrainConfig.forward_step_voxels``,
-    ``forward_fine_steps``, ``forward_tv_weight``)."""
+    ``forward_fine_steps``, ``forward_tv_weight``, ``forward_mask_weight``)."""
     field = config.field
     if scene_type != "forward":
         return field
@@ -139,6 +140,8 @@ def field_config(config: TrainConfig, scene_type: str) -> FieldConfig:
         field = replace(field, fine_steps=config.forward_fine_steps)
     if config.forward_tv_weight is not None:
         field = replace(field, tv_weight=config.forward_tv_weight)
+    if config.forward_mask_weight is not None:
+        field = replace(field, mask_weight=config.forward_mask_weight)
     return field
 
 

@@ -76,6 +76,23 @@ def test_synthetic_fields_train_without_tv_and_forward_ones_keep_it() -> None:
         parse_override(cfg, "field.tv_weight=-1").validate()
 
 
+def test_every_preset_trains_the_opacity_synthetic_scenes_harder() -> None:
+    from nerfhub.offline.train import field_config, stage_fingerprints
+
+    for name in ("tiny", "default", "paper"):
+        cfg = preset(name)
+        assert field_config(cfg, "synthetic").mask_weight == 3.0
+        assert field_config(cfg, "forward").mask_weight == 0.1
+    cfg = preset("default")
+    same = parse_override(cfg, "forward_mask_weight=none")
+    assert field_config(same, "forward").mask_weight == 3.0
+    assert (
+        stage_fingerprints(Path("x"), cfg)["field"] != stage_fingerprints(Path("x"), same)["field"]
+    )
+    with pytest.raises(InputError, match="forward_mask_weight"):
+        parse_override(cfg, "forward_mask_weight=-1").validate()
+
+
 @pytest.mark.parametrize(
     ("assignment", "check"),
     [
