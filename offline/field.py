@@ -183,7 +183,8 @@ class RaySet:
         alpha = None
         if alphas is not None:
             alpha = np.concatenate([np.asarray(a, np.float32).reshape(-1) for a in alphas])
-        return cls(*(np.concatenate(a) for a in (os_, ds, t0s, t1s, rgbs)), alpha=alpha)
+        cat = [np.concatenate(a) for a in (os_, ds, t0s, t1s, rgbs)]
+        return cls(cat[0], cat[1], cat[2], cat[3], cat[4], alpha)
 
     def __len__(self) -> int:
         return int(self.origins.shape[0])
