@@ -58,9 +58,9 @@ class TrainConfig:
     #: few views, which its field overfits, were not measured without it
     forward_tv_weight: float | None = None
     #: ``field.mask_weight`` for forward-facing scenes (None: ``field.mask_weight``), whose
-    #: rays are pulled towards opacity 1. The presets set 0.1 here and 3.0 for synthetic
-    #: scenes: side by side from scratch (``default``, 2026-12-19, issue #3 note) fern w64
-    #: 18.47 / 19.86 / 18.84 dB at 0 / 0.1 / 1.0, lego 25.44 / 28.31 / 28.61 dB
+    #: rays are pulled towards opacity 1. The presets set 0.03 here and 3.0 for synthetic
+    #: scenes: from scratch, one field per weight (``default``, 2026-12-19, issue #3 note)
+    #: fern w64 18.47 / 20.15 / 19.86 / 18.84 dB at 0 / 0.03 / 0.1 / 1.0
     forward_mask_weight: float | None = None
     #: the field's box for synthetic scenes with masks: ``bounds`` (NeRF-synthetic's nominal
     #: [-1.5, 1.5]³) or ``hull`` (the smallest cube holding the masks' visual hull,
@@ -136,14 +136,15 @@ class TrainConfig:
 # -0.81 -> -0.16 dB; fern 18.15/18.55/18.62/18.58 -> 18.37/18.56/18.61/18.59 dB, -0.36 ->
 # -0.14 dB; the same 8,500 texel steps
 # Field opacity trained to the masks (photographs: to 1): field.mask_weight 3.0, forward
-# scenes 0.1. The default preset from scratch, one field per weight (2026-12-19, issue #3
+# scenes 0.03. The default preset from scratch, one field per weight (2026-12-19, issue #3
 # note): lego w64 25.44 / 28.31 / 28.61 / 28.78 dB at 0 / 0.1 / 1.0 / 3.0 (SSIM 0.883 /
-# 0.935 / 0.942 / 0.942), fern 18.47 / 19.86 / 18.84 dB at 0 / 0.1 / 1.0. Without it
+# 0.935 / 0.942 / 0.942), fern 18.47 / 20.15 / 19.86 / 18.84 dB at 0 / 0.03 / 0.1 / 1.0.
+# Without it
 # lego's field drew its light base plate as a darker, half-transparent sheet over the white
 # background, which the binary-alpha mesh showed full of holes (docs/training.md)
 _BASE = TrainConfig(
     field=FieldConfig(mask_weight=3.0),
-    forward_mask_weight=0.1,
+    forward_mask_weight=0.03,
     texels=TexelTrainConfig(smooth_weight=0.3, width_sampling="inverse"),
 )
 

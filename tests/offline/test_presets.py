@@ -82,7 +82,7 @@ def test_every_preset_trains_the_opacity_synthetic_scenes_harder() -> None:
     for name in ("tiny", "default", "paper"):
         cfg = preset(name)
         assert field_config(cfg, "synthetic").mask_weight == 3.0
-        assert field_config(cfg, "forward").mask_weight == 0.1
+        assert field_config(cfg, "forward").mask_weight == 0.03
     cfg = preset("default")
     same = parse_override(cfg, "forward_mask_weight=none")
     assert field_config(same, "forward").mask_weight == 3.0
