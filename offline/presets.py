@@ -71,8 +71,11 @@ class TrainConfig:
     #: nodes) — and the progressive w16's gap to the baseline −0.16 → −0.34 dB (the issue's
     #: bound is 0.3), so the presets keep ``bounds`` until the texel schedule is retuned
     synthetic_box: SyntheticBox = "bounds"
-    #: iso level of marching cubes, as the opacity of one voxel of material
-    surface_alpha: float = 0.5
+    #: iso level of marching cubes, as the opacity of one voxel of material; None: chosen
+    #: on the training views (``train.choose_surface_alpha``: the masks' IoU, or for
+    #: photographs the most opaque level without holes). A binarized field
+    #: (``field.binary_steps``) always uses its ``field.binary_alpha``
+    surface_alpha: float | None = None
     #: texels per triangle side in the atlas: 1 (one texel per triangle) or 2 (2×2 blocks,
     #: three corner texels per triangle: finer texture detail for 4× the atlas)
     texels_per_triangle: int = 1
@@ -93,7 +96,7 @@ class TrainConfig:
                 f"synthetic_box must be one of {', '.join(SYNTHETIC_BOXES)}, got "
                 f"{self.synthetic_box!r}"
             )
-        if not 0.0 < self.surface_alpha < 1.0:
+        if self.surface_alpha is not None and not 0.0 < self.surface_alpha < 1.0:
             raise InputError(f"surface_alpha must be in (0, 1), got {self.surface_alpha}")
         if self.texels_per_triangle not in (1, 2):
             raise InputError(f"texels_per_triangle must be 1 or 2, got {self.texels_per_triangle}")

@@ -201,11 +201,7 @@ def _stage_surface(
     cams = [f.camera for f in train.frames]
     assert train.alpha is not None
     masks = list(train.alpha) if train.alpha.min() < 1.0 else None
-    if config.field.binary_steps > 0:  # the field was trained with hard surfaces at this level
-        alpha = config.field.binary_alpha
-    else:
-        alpha = choose_surface_alpha(field, cams, masks)
-    level = field.surface_level(alpha)
+    level = field.surface_level(surface_opacity(config, field, cams, masks))
     surface = build_surface(
         field.log_density(),
         field.space,
@@ -228,6 +224,22 @@ def _stage_surface(
 
 
 SURFACE_ALPHAS = (0.5, 0.35, 0.2, 0.12, 0.07, 0.04)
+
+
+def surface_opacity(
+    config: TrainConfig,
+    field: FieldResult,
+    cameras: list[Any],
+    masks: list[NDArray[np.float32]] | None,
+) -> float:
+    """The per-voxel opacity the mesh is extracted at: a binarized field's threshold (it
+    was trained with hard surfaces there), else ``config.surface_alpha`` when set, else the
+    one the training views choose (``choose_surface_alpha``)."""
+    if config.field.binary_steps > 0:
+        return config.field.binary_alpha
+    if config.surface_alpha is not None:
+        return config.surface_alpha
+    return choose_surface_alpha(field, cameras, masks)
 
 
 FULL_COVERAGE = 0.98

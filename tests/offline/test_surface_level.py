@@ -5,7 +5,9 @@ The mask-IoU rule is exercised end to end by tests/offline/test_train.py."""
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
+from nerfhub.errors import InputError
 from nerfhub.offline.camera import Camera, look_at
 from nerfhub.offline.field import FieldResult
 from nerfhub.offline.space import SceneSpace
@@ -34,6 +36,24 @@ def test_without_masks_the_most_opaque_hole_free_level_wins() -> None:
     assert dense == SURFACE_ALPHAS[0]
     soft = choose_surface_alpha(slab(0.3), [top_camera()], None)
     assert soft < dense  # only a lower level exists in a soft field
+
+
+def test_a_set_surface_opacity_overrides_the_choice_and_a_binarized_field_keeps_its_own() -> None:
+    from dataclasses import replace
+
+    from nerfhub.offline.presets import parse_override, preset
+    from nerfhub.offline.train import surface_opacity
+
+    cfg = preset("tiny")
+    assert cfg.surface_alpha is None
+    field, cams = slab(0.3), [top_camera()]
+    assert surface_opacity(cfg, field, cams, None) == choose_surface_alpha(field, cams, None)
+    fixed = parse_override(cfg, "surface_alpha=0.3").validate()
+    assert surface_opacity(fixed, field, [], None) == 0.3  # no view is rendered to choose
+    binarized = replace(fixed, field=replace(fixed.field, binary_steps=10, binary_alpha=0.6))
+    assert surface_opacity(binarized, field, [], None) == 0.6
+    with pytest.raises(InputError, match="surface_alpha"):
+        parse_override(cfg, "surface_alpha=1.5").validate()
 
 
 def softplus(x: np.ndarray) -> np.ndarray:
