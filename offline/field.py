@@ -69,10 +69,10 @@ class FieldConfig:
     #: opaque cells, a surface rather than the semi-transparent shells a volume-rendered
     #: grid settles into, before marching cubes
     opacity_entropy_weight: float = 0.0
-    #: weight of the squared error between each ray's accumulated opacity and the training
-    #: mask's alpha (synthetic scenes, every phase; 0 = off): composited over white, a
-    #: light surface can be explained by a darker, half-transparent one, which a mesh with
-    #: binary alpha cannot show; the masks say the surface is opaque
+    #: weight of the squared error between each ray's accumulated opacity and its target
+    #: (``train_field``'s ``opacity``: a synthetic scene's mask alpha, 1 for a photograph),
+    #: every phase; 0 = off. Composited over white, a light surface can be explained by a
+    #: darker, half-transparent one, which a mesh with binary alpha cannot show
     mask_weight: float = 0.0
     #: steps of the binarized phase after the fine one (MobileNeRF's stage 2, our way): the
     #: opacity of every sample is thresholded with a straight-through estimator, so the field

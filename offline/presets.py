@@ -142,9 +142,9 @@ class TrainConfig:
 # scenes 0.03. The default preset from scratch, one field per weight (2026-12-19, issue #3
 # note): lego w64 25.44 / 28.31 / 28.61 / 28.78 dB at 0 / 0.1 / 1.0 / 3.0 (SSIM 0.883 /
 # 0.935 / 0.942 / 0.942), fern 18.47 / 20.15 / 19.86 / 18.84 dB at 0 / 0.03 / 0.1 / 1.0.
-# Without it
-# lego's field drew its light base plate as a darker, half-transparent sheet over the white
-# background, which the binary-alpha mesh showed full of holes (docs/training.md)
+# Without it lego's field drew its light base plate as a darker, half-transparent sheet
+# over the white background, which the binary-alpha mesh showed full of holes
+# (docs/training.md)
 _BASE = TrainConfig(
     field=FieldConfig(mask_weight=3.0),
     forward_mask_weight=0.03,
