@@ -52,48 +52,14 @@ DATA = {
 
 def test_psnr(result: field.FieldResult, scene: Path, downscale: int) -> float:
     """The trained field's PSNR on the scene's test views (every 8th where there are more
-    than 25, as issue 3 scores lego: 25 of 200; white background; a ray with no sample in
-    the bounds is white). Samples 0.5 voxel apart in the nodes whose density reaches
-    alpha 1e-3 (dilated by one node): the whole grid made lego's 200 views take > 20 min."""
-    import jax
-    import jax.numpy as jnp
-    from scipy.ndimage import maximum_filter
-
+    than 25, as issue 3 scores lego: 25 of 200), rendered by ``field.render_views`` (samples
+    0.5 voxel apart, white where a ray meets no occupied cell)."""
     test = load_dataset(scene, splits=("test",), downscale=downscale).split("test")
     assert test.images is not None
     every = 8 if len(test.frames) > 25 else 1
     frames, images = test.frames[::every], list(test.images)[::every]
-    space, res = result.space, result.resolution
-    step = 0.5 * result.voxel
-    # the grids as training interpolates them (softplus and sigmoid after the trilinear
-    # interpolation): σ and RGB interpolated themselves rendered lego's default field at
-    # 24.9 dB on its 25 test views, as trained 29.0 dB (2026-12-19)
-    grid = jnp.asarray(
-        np.concatenate(
-            [result.log_density().reshape(-1, 1), result.color_logits().reshape(-1, 3)], axis=1
-        )
-    )
-    rays = field.RaySet.build(space, [f.camera for f in frames], images)
-    occupied = maximum_filter((1.0 - np.exp(-result.density * step)) > 1e-3, size=3)
-    rng = np.random.default_rng(0)
-
-    @jax.jit
-    def render(pts: Any, ray: Any, start: Any, slots: Any) -> Any:
-        v = field._trilinear(grid, pts, res)
-        sigma_delta = jax.nn.softplus(v[:, 0]) * 0.5  # per voxel, samples half a voxel apart
-        return field.composite(sigma_delta, jax.nn.sigmoid(v[:, 1:]), ray, start, slots.shape[0])
-
-    sse = 0.0
-    for a in range(0, len(rays), 2048):
-        idx = np.arange(a, min(a + 2048, len(rays)))
-        b = field.pack_samples(rays, idx, occupied, space, step, rng, 0.5)
-        kept = int(b["ray_mask"].sum())
-        rgb = np.asarray(render(b["pts"], b["ray"], b["start"], jnp.zeros(len(idx) + 1)))
-        target = b["target"][:kept]
-        sse += float(np.sum((np.clip(rgb[:kept], 0.0, 1.0) - target) ** 2))
-        # the dropped rays render white
-        sse += float(np.sum((1.0 - rays.target[idx]) ** 2) - np.sum((1.0 - target) ** 2))
-    mse = sse / rays.target.size
+    views = field.render_views(result, [f.camera for f in frames])
+    mse = float(np.mean([np.mean((v - img) ** 2) for v, img in zip(views, images, strict=True)]))
     return -10.0 * math.log10(max(mse, 1e-10))
 
 

@@ -395,6 +395,8 @@ def browser_load(
         "bytes": int(detail["bytes"]),
         "latency_ms": float(detail["latency_ms"]),
         "parts": {k: float(v) for k, v in (detail.get("parts") or {}).items()},
+        # per blob: when it arrived and was decoded (ms from the request), its bytes
+        "blobs": detail.get("blobs") or {},
         "network_ms": (max(ends) - min(starts)) if starts and ends else None,
         "fps_events": fps_values,
         "fps": statistics.fmean(fps_values) if fps_values else None,

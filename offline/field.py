@@ -567,6 +567,7 @@ def pack_samples(
     step: float,
     rng: np.random.Generator,
     step_voxels: float = 0.5,
+    with_index: bool = False,
 ) -> dict[str, NDArray[Any]]:
     """The samples of rays ``idx`` that fall in occupied cells, flat and sorted by ray.
 
@@ -577,7 +578,9 @@ def pack_samples(
     reachable in a few Adam steps whatever the resolution.
     Returns ``pts`` (M, 3) unit coords, ``delta`` (M,), ``ray`` (M,) ray slot, ``start``
     (M,) 1 at each ray's first sample, ``target`` (B', 3) and ``ray_mask`` (B',), and
-    ``alpha`` (B',) the rays' mask values when ``rays`` carries them.
+    ``alpha`` (B',) the rays' mask values when ``rays`` carries them; with ``with_index``,
+    ``index`` (B',) the kept rays' positions in ``idx`` (for whoever writes their colours
+    back into an image).
     """
     o, d = rays.origins[idx], rays.dirs[idx]
     t0, t1 = _clip_to_occupied(o, d, rays.t0[idx], rays.t1[idx], occ, space)
@@ -624,7 +627,7 @@ def pack_samples(
     target[:n_rays] = rays.target[idx[keep]]
     ray_mask = np.zeros(nb, np.float32)
     ray_mask[:n_rays] = 1.0
-    out = {
+    out: dict[str, NDArray[Any]] = {
         "pts": out_pts,
         "delta": delta,
         "ray": ray,
@@ -636,7 +639,55 @@ def pack_samples(
         alpha = np.zeros(nb, np.float32)
         alpha[:n_rays] = rays.alpha[idx[keep]]
         out["alpha"] = alpha
+    if with_index:
+        out["index"] = keep
     return out
+
+
+def render_views(
+    result: FieldResult, cameras: list[Camera], step_voxels: float = 0.5, batch: int = 4096
+) -> list[NDArray[np.float32]]:
+    """The field's volume render of each camera's view, (H, W, 3) in [0, 1] over white.
+
+    Rendered as training interpolates the grids (softplus and sigmoid after the trilinear
+    interpolation) with samples ``step_voxels`` apart (jittered, seed 0) in the cells whose
+    density reaches opacity 1e-3 (dilated by one node); a ray that meets none is white."""
+    import jax
+    import jax.numpy as jnp
+    from scipy.ndimage import maximum_filter
+
+    space, res = result.space, result.resolution
+    if not 0.0 < step_voxels <= 4.0:
+        raise InputError(f"step_voxels must be in (0, 4], got {step_voxels}")
+    step = step_voxels * result.voxel
+    grid = jnp.asarray(
+        np.concatenate(
+            [result.log_density().reshape(-1, 1), result.color_logits().reshape(-1, 3)], axis=1
+        )
+    )
+    occupied = maximum_filter((1.0 - np.exp(-result.density * step)) > 1e-3, size=3)
+    rng = np.random.default_rng(0)
+
+    @jax.jit
+    def render(pts: Any, ray: Any, start: Any, slots: Any) -> Any:
+        v = _trilinear(grid, pts, res)
+        sigma_delta = jax.nn.softplus(v[:, 0]) * step_voxels  # the grid holds σ per voxel
+        return composite(sigma_delta, jax.nn.sigmoid(v[:, 1:]), ray, start, slots.shape[0])
+
+    views = []
+    for cam in cameras:
+        blank = np.ones((cam.height, cam.width, 3), np.float32)
+        rays = RaySet.build(space, [cam], [blank])
+        out = np.ones((len(rays), 3), np.float32)
+        for a in range(0, len(rays), batch):
+            idx = np.arange(a, min(a + batch, len(rays)))
+            b = pack_samples(rays, idx, occupied, space, step, rng, step_voxels, with_index=True)
+            kept = b["index"]
+            # a fixed number of ray slots per call (one spare for padding): one compile
+            rgb = np.asarray(render(b["pts"], b["ray"], b["start"], jnp.zeros(batch + 1)))
+            out[idx[kept]] = np.clip(rgb[: len(kept)], 0.0, 1.0)
+        views.append(out.reshape(cam.height, cam.width, 3))
+    return views
 
 
 # -- training -----------------------------------------------------------------------------

@@ -62,6 +62,10 @@ class TrainConfig:
     #: scenes: from scratch, one field per weight (``default``, 2026-12-19, issue #3 note)
     #: fern w64 18.47 / 20.15 / 19.86 / 18.84 dB at 0 / 0.03 / 0.1 / 1.0
     forward_mask_weight: float | None = None
+    #: cameras midway between neighbouring training cameras of a forward-facing scene
+    #: (``pseudo.midway_cameras``): the triangles they see survive visibility culling and
+    #: the field's render of them joins texel training as extra targets (0: none)
+    forward_pseudo_views: int = 0
     #: the field's box for synthetic scenes with masks: ``bounds`` (NeRF-synthetic's nominal
     #: [-1.5, 1.5]³) or ``hull`` (the smallest cube holding the masks' visual hull,
     #: ``field.hull_box``: the same nodes, finer voxels). Lego, ``default`` otherwise, side by
@@ -110,6 +114,8 @@ class TrainConfig:
             value = getattr(self, name)
             if value is not None and value < 0:
                 raise InputError(f"{name} must be >= 0 or None, got {value}")
+        if self.forward_pseudo_views < 0:
+            raise InputError(f"forward_pseudo_views must be >= 0, got {self.forward_pseudo_views}")
         if self.forward_fine_steps is not None and self.forward_fine_steps < 1:
             raise InputError(
                 f"forward_fine_steps must be >= 1 or None, got {self.forward_fine_steps}"
@@ -145,9 +151,12 @@ class TrainConfig:
 # Without it lego's field drew its light base plate as a darker, half-transparent sheet
 # over the white background, which the binary-alpha mesh showed full of holes
 # (docs/training.md)
+# Pseudo views for forward scenes (offline/pseudo.py): fern, the same field, 2026-12-20
+# (issue #3 note), w64 20.13 dB without, 21.34 / 21.74 / 21.75 dB with 20 / 29 / 48 views
 _BASE = TrainConfig(
     field=FieldConfig(mask_weight=3.0),
     forward_mask_weight=0.03,
+    forward_pseudo_views=32,
     texels=TexelTrainConfig(smooth_weight=0.3, width_sampling="inverse"),
 )
 

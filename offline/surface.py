@@ -86,8 +86,14 @@ def extract_surface(density: NDArray[Any], space: SceneSpace, level: float) -> t
             f"the density field is {state} at surface level {level:g}: its values span "
             f"[{lo:g}, {hi:g}], so no surface crosses that level"
         )
-    verts_idx, faces, _, _ = marching_cubes(grid, level, allow_degenerate=False)
-    unit = verts_idx / (np.asarray(grid.shape, dtype=np.float64) - 1.0)
+    # material reaching the grid's boundary is closed there: one node of "nothing" around
+    # the grid, far enough below the level that the crossing lands on the boundary node
+    # (fern: the field's density at the box's side walls left 2-7 % of each view's pixels
+    # with no surface at all)
+    floor = level - 1e6 * max(1.0, hi - level)
+    padded = np.pad(grid, 1, mode="constant", constant_values=floor)
+    verts_idx, faces, _, _ = marching_cubes(padded, level, allow_degenerate=False)
+    unit = np.clip((verts_idx - 1.0) / (np.asarray(grid.shape, dtype=np.float64) - 1.0), 0.0, 1.0)
     world = space.to_world(space.from_unit(unit)).astype(np.float32)
     faces = _outward(np.asarray(faces, dtype=np.int32), space)
     keep = _well_formed(world, faces)
@@ -331,6 +337,10 @@ def face_centroids(mesh: Mesh) -> F64:
 # -- 5. the whole stage --------------------------------------------------------------------
 #: NDC depth of the backdrop of forward-facing scenes (z' = 0.95 is ~40× the near plane)
 BACKDROP_NDC_Z = 0.95
+#: the backdrop's half-width and half-height as multiples of the box's: a training or test
+#: camera turned from the reference pose sees past the box's sides (fern: white holes
+#: along the right edge of its views with the backdrop at the box's own size)
+BACKDROP_SPAN = 2.0
 
 
 def with_backdrop(vertices: F32, faces: I32, space: SceneSpace, resolution: int) -> tuple[F32, I32]:
@@ -343,9 +353,11 @@ def with_backdrop(vertices: F32, faces: I32, space: SceneSpace, resolution: int)
     show only through those holes, where texel training paints the distant background.
     Triangles no training camera sees are culled like every other.
     """
-    n = max(2, resolution)
-    xs = np.linspace(space.lo[0], space.hi[0], n)
-    ys = np.linspace(space.lo[1], space.hi[1], n)
+    n = max(2, round(resolution * BACKDROP_SPAN))
+    mid = [(space.lo[a] + space.hi[a]) / 2 for a in (0, 1)]
+    half = [(space.hi[a] - space.lo[a]) / 2 * BACKDROP_SPAN for a in (0, 1)]
+    xs = np.linspace(mid[0] - half[0], mid[0] + half[0], n)
+    ys = np.linspace(mid[1] - half[1], mid[1] + half[1], n)
     gx, gy = np.meshgrid(xs, ys, indexing="ij")
     grid = np.stack([gx, gy, np.full_like(gx, BACKDROP_NDC_Z)], -1).reshape(-1, 3)
     world = space.to_world(grid).astype(np.float32)

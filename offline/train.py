@@ -36,15 +36,17 @@ from numpy.typing import NDArray
 from nerfhub.atomic import atomic_write_bytes, atomic_write_text
 from nerfhub.errors import InputError
 from nerfhub.offline.atlas import FeatureAtlas
+from nerfhub.offline.camera import Camera
 from nerfhub.offline.checkpoint import Checkpointer
 from nerfhub.offline.dataset import SceneDataset, load_dataset
 from nerfhub.offline.distributed import Jobs, report
-from nerfhub.offline.field import FieldConfig, FieldResult, hull_box, train_field
+from nerfhub.offline.field import FieldConfig, FieldResult, hull_box, render_views, train_field
 from nerfhub.offline.mesh import Mesh
 from nerfhub.offline.metrics import psnr, ssim
 from nerfhub.offline.mlp import MLPWeights, SlimmableMLP, weights_from_dict
 from nerfhub.offline.pixels import build_pixel_set
 from nerfhub.offline.presets import TrainConfig
+from nerfhub.offline.pseudo import midway_cameras
 from nerfhub.offline.render import SceneRenderer
 from nerfhub.offline.representation import Representation
 from nerfhub.offline.smf import finetune_smf, smf_job, smf_jobs
@@ -74,7 +76,7 @@ def downscale_for(ds: SceneDataset, config: TrainConfig) -> int:
 STAGES = ("field", "surface", "texels", "smf", "baseline")
 _ARTIFACTS = {
     "field": ("field.ckpt.npz", "field.npz"),
-    "surface": ("surface.npz",),
+    "surface": ("pseudo.npz", "surface.npz"),
     "texels": ("texels.ckpt.npz",),
     "smf": ("smf.ckpt.npz",),
     "baseline": ("baseline.ckpt.npz",),
@@ -99,7 +101,8 @@ def stage_fingerprints(data_dir: Path, config: TrainConfig) -> dict[str, Any]:
         "surface_alpha": config.surface_alpha,
         "supersample": config.supersample,
         "texels_per_triangle": config.texels_per_triangle,
-        "surface_method": 4,  # bump when the extraction itself changes (cached surfaces)
+        "forward_pseudo_views": config.forward_pseudo_views,
+        "surface_method": 5,  # bump when the extraction itself changes (cached surfaces)
     }
     texels = {**surface, "texels": asdict(config.texels)}
     out = {
@@ -189,8 +192,31 @@ def _stage_field(
     return result
 
 
-def _stage_surface(
+def _stage_pseudo(
     work: Path, field: FieldResult, ds: SceneDataset, config: TrainConfig
+) -> tuple[list[Camera], list[NDArray[np.float32]]]:
+    """The pseudo views of a forward-facing scene and the field's render of each (cached)."""
+    count = config.forward_pseudo_views if ds.scene_type == "forward" else 0
+    cams = midway_cameras([f.camera for f in ds.split("train").frames], count)
+    if not cams:
+        return [], []
+    cache = work / "pseudo.npz"
+    if cache.exists():
+        with np.load(cache) as z:
+            if z["images"].shape[0] == len(cams):
+                return cams, list(z["images"])
+    # sampled as the field trained (forward scenes: a voxel apart, half the samples of 0.5)
+    images = render_views(field, cams, field_config(config, ds.scene_type).step_voxels)
+    _save_npz(cache, images=np.stack(images))
+    return cams, images
+
+
+def _stage_surface(
+    work: Path,
+    field: FieldResult,
+    ds: SceneDataset,
+    config: TrainConfig,
+    pseudo: list[Camera] | None = None,
 ) -> TexelMesh:
     cache = work / "surface.npz"
     if cache.exists():
@@ -206,7 +232,7 @@ def _stage_surface(
         field.log_density(),
         field.space,
         level,
-        cams,
+        cams + list(pseudo or []),
         config.supersample,
         cell=config.texels_per_triangle,
     )
@@ -379,7 +405,10 @@ def train_scene(
     field = _stage_field(work, space, ds, config, progress)
     timings["field_s"] = time.perf_counter() - t
     t = time.perf_counter()
-    surface = _stage_surface(work, field, ds, config)
+    pseudo_cams, pseudo_images = _stage_pseudo(work, field, ds, config)
+    timings["pseudo_s"] = time.perf_counter() - t
+    t = time.perf_counter()
+    surface = _stage_surface(work, field, ds, config, pseudo_cams)
     timings["surface_s"] = time.perf_counter() - t
     log(
         f"surface: {surface.mesh.n_faces} triangles, atlas {surface.atlas_width}x"
@@ -391,8 +420,8 @@ def train_scene(
     pixels = build_pixel_set(
         surface.mesh,
         used,
-        [f.camera for f in train.frames],
-        list(train.images),
+        [f.camera for f in train.frames] + pseudo_cams,
+        list(train.images) + pseudo_images,
         supersample=config.supersample,
     )
     init = initial_logits(surface, field)

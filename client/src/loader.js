@@ -58,14 +58,40 @@ export function hex(buffer) {
   return Array.from(new Uint8Array(buffer), (b) => b.toString(16).padStart(2, '0')).join('');
 }
 
+/** The blobs whose decoding takes longest, fetched first (Draco geometry: ~150 ms for
+ * lego's 133k triangles in this machine's Chromium, a PNG ~15 ms), and the rest. */
+export const FIRST_ROLES = ['geometry', 'mlp'];
+export const LATER_ROLES = ['feat0', 'feat1'];
+
 /**
- * Fetch the manifest's four blobs in parallel; `onProgress(received, total)` as bytes
- * arrive. Verifies every blob's sha256; `onBlob(role, ArrayBuffer)` is called as soon as
- * one is verified (the viewer starts decoding it while the others still download) and
- * what it returns is kept. Returns {buffers: {role: ArrayBuffer}, bytes, results: {role:
- * onBlob's answer}}.
+ * The moment to request the later blobs, while the first ones still download: when the
+ * geometry's remaining bytes, at the rate its bytes have come in so far, would take no
+ * longer than `leadMs` (about one round trip), so the later bytes start arriving as the
+ * geometry's last ones do and the link never idles. The geometry then arrives alone and
+ * decodes while the textures download, instead of all four arriving together and the
+ * geometry's decode coming after the last byte. Pure: (received, size, msSinceFirstByte,
+ * bytesOfFirstChunk) -> boolean; the rate ignores the first chunk, which arrived at once.
  */
-export async function fetchAssets(manifest, onProgress = () => {}, onBlob = null) {
+export function startLater(received, size, elapsedMs, firstChunk, leadMs) {
+  if (received >= size) return true;
+  const counted = received - firstChunk;
+  if (elapsedMs <= 0 || counted <= 0) return false;
+  const rate = counted / elapsedMs; // bytes per ms
+  return (size - received) / rate <= leadMs;
+}
+
+/**
+ * Fetch the manifest's four blobs; `onProgress(received, total)` as bytes arrive. The
+ * geometry and the MLP are requested at once, the textures when `startLater` says (with
+ * `leadMs`, the caller's round-trip estimate; 0 waits for the geometry's last byte) or at
+ * the latest when the geometry has arrived. Verifies every blob's sha256;
+ * `onBlob(role, ArrayBuffer)` is called as soon as one is verified (the viewer starts
+ * decoding it while the others still download) and what it returns is kept. Returns
+ * {buffers: {role: ArrayBuffer}, bytes, results: {role: onBlob's answer}, timing: {role:
+ * {requested, arrived, decoded}}} (performance.now() when the blob was requested, verified
+ * and when onBlob's promise settled well; decoded is absent until then).
+ */
+export async function fetchAssets(manifest, onProgress = () => {}, onBlob = null, { leadMs = 0 } = {}) {
   const assets = manifest.assets || {};
   for (const role of ROLES) {
     if (!assets[role] || !assets[role].url) throw new Error(`The manifest lacks the ${role} asset`);
@@ -74,8 +100,23 @@ export async function fetchAssets(manifest, onProgress = () => {}, onBlob = null
   const got = Object.fromEntries(ROLES.map((r) => [r, 0]));
   const report = () => onProgress(ROLES.reduce((s, r) => s + got[r], 0), total);
   report();
+  let release;
+  const laterGo = new Promise((resolve) => { release = resolve; });
+  const geometrySize = Number(assets.geometry.size) || 0;
+  let firstAt = null;
+  let firstChunk = 0;
+  const watchGeometry = (n) => {
+    const now = performance.now();
+    if (firstAt === null) { firstAt = now; firstChunk = n; }
+    if (startLater(n, geometrySize, now - firstAt, firstChunk, leadMs)) release();
+  };
   const one = async (role) => {
     const a = assets[role];
+    if (LATER_ROLES.includes(role)) {
+      await laterGo;
+      if (settled) return [role, null, null]; // another blob failed first: nothing to fetch
+    }
+    timing[role] = { requested: performance.now() };
     let resp;
     try {
       resp = await fetch(a.url);
@@ -94,6 +135,7 @@ export async function fetchAssets(manifest, onProgress = () => {}, onBlob = null
         n += value.byteLength;
         got[role] = n;
         report();
+        if (role === 'geometry') watchGeometry(n);
       }
     } else {
       const buf = new Uint8Array(await resp.arrayBuffer());
@@ -102,6 +144,7 @@ export async function fetchAssets(manifest, onProgress = () => {}, onBlob = null
       got[role] = n;
       report();
     }
+    if (role === 'geometry') release(); // arrived (or no streaming body): the rest now
     const bytes = new Uint8Array(n);
     let off = 0;
     for (const c of chunks) { bytes.set(c, off); off += c.byteLength; }
@@ -112,16 +155,30 @@ export async function fetchAssets(manifest, onProgress = () => {}, onBlob = null
       err.kind = 'hash';
       throw err;
     }
+    timing[role].arrived = performance.now();
     const result = onBlob ? onBlob(role, bytes.buffer) : null;
-    // a decode that fails before the others have arrived must not be an unhandled rejection
-    if (result && typeof result.catch === 'function') result.catch(() => {});
+    if (result && typeof result.then === 'function') {
+      // a decode that fails before the others have arrived must not be an unhandled rejection
+      result.then(() => { timing[role].decoded = performance.now(); }, () => {});
+    } else {
+      timing[role].decoded = timing[role].arrived;
+    }
     return [role, bytes.buffer, result];
   };
-  const done = await Promise.all(ROLES.map(one));
+  const timing = {};
+  let settled = false;
+  let done;
+  try {
+    done = await Promise.all(ROLES.map(one));
+  } finally {
+    settled = true;
+    release(); // a failed geometry must not leave the textures waiting forever
+  }
   return {
     buffers: Object.fromEntries(done.map(([r, b]) => [r, b])),
     bytes: ROLES.reduce((s, r) => s + got[r], 0),
     results: Object.fromEntries(done.map(([r, , x]) => [r, x])),
+    timing,
   };
 }
 

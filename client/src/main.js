@@ -215,12 +215,14 @@ async function load({ pinned = null, initial = false } = {}) {
   }
   // every blob is decoded as soon as it has arrived and been verified, while the others
   // still download; what is left after the last one is the decode part of the latency
-  const [cameras, { bytes, results }] = await Promise.all([
+  const [cameras, { bytes, results, timing }] = await Promise.all([
     loadCameras(),
     fetchAssets(
       manifest,
       (got, total) => { if (seq === state.loadSeq && !state.failed) ui.showLoad(got, total); },
       decodeBlob,
+      // the manifest's round trip: how long before the geometry's end to ask for the rest
+      { leadMs: tManifest - t0 },
     ),
   ]);
   const tFetched = performance.now();
@@ -275,7 +277,14 @@ async function load({ pinned = null, initial = false } = {}) {
     decode_ms: tDecoded - tFetched,
     render_ms: latency - (tDecoded - t0),
   };
-  const detail = { latency_ms: latency, bytes, variant: manifest.variant.id, width: state.deferred.width, parts };
+  // when each blob was requested, arrived (verified) and was decoded, from the request (ms)
+  const blobs = Object.fromEntries(Object.entries(timing).map(([role, t]) => [role, {
+    requested_ms: t.requested - t0,
+    arrived_ms: t.arrived - t0,
+    decoded_ms: t.decoded === undefined ? null : t.decoded - t0,
+    bytes: Number(manifest.assets[role].size) || 0,
+  }]));
+  const detail = { latency_ms: latency, bytes, variant: manifest.variant.id, width: state.deferred.width, parts, blobs };
   document.body.classList.remove('no-frame');
   performance.mark('nerfhub:first-frame');
   emit('nerfhub:first-frame', detail);

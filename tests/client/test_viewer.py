@@ -111,6 +111,40 @@ def test_viewer_renders_a_first_frame_with_its_hooks(page: Any, server: str) -> 
     assert not page.console_errors, page.console_errors
 
 
+def test_the_geometry_is_fetched_first_and_every_blob_timed(page: Any, server: str) -> None:
+    detail = open_viewer(page, server, "scene=small&view=test:0&bench=off")
+    blobs = detail["blobs"]
+    manifest = page.evaluate("window.nerfhub.manifest")
+    assert sorted(blobs) == sorted(manifest["assets"])
+    for role, t in blobs.items():
+        assert 0 < t["requested_ms"] <= t["arrived_ms"] <= t["decoded_ms"] <= detail["latency_ms"]
+        assert t["bytes"] == manifest["assets"][role]["size"], role
+    # the textures wait for the geometry (the slowest to decode) to be nearly in
+    for role in ("feat0", "feat1"):
+        assert blobs[role]["requested_ms"] >= blobs["geometry"]["requested_ms"]
+    assert detail["parts"]["decode_ms"] >= 0
+
+
+def test_the_textures_are_asked_for_one_lead_before_the_geometry_ends(
+    page: Any, server: str
+) -> None:
+    open_viewer(page, server, "scene=small&view=test:0&bench=off")
+    cases = page.evaluate(
+        """async () => {
+          const { startLater } = await import('/client/src/loader.js');
+          // (received, size, ms since the first chunk, first chunk's bytes, lead ms)
+          return [
+            startLater(100, 100, 0, 100, 0),     // all in: go
+            startLater(10, 100, 0, 10, 50),      // one chunk, no rate yet: wait
+            startLater(60, 100, 50, 10, 50),     // 1 B/ms, 40 ms left <= 50: go
+            startLater(30, 100, 20, 10, 50),     // 1 B/ms, 70 ms left > 50: wait
+            startLater(99, 100, 50, 10, 0),      // no lead: wait for the last byte
+          ];
+        }"""
+    )
+    assert cases == [True, False, True, False, False]
+
+
 # -- the same pixels as the reference renderer ------------------------------------------------
 def _pick(store: Path) -> list[str]:
     """A variant of the narrowest and of the widest width (the best of each)."""

@@ -127,3 +127,17 @@ def test_bad_overrides_are_rejected_with_the_reason(assignment: str, message: st
 def test_unknown_preset() -> None:
     with pytest.raises(InputError, match="tiny"):
         preset("huge")
+
+
+def test_forward_scenes_get_pseudo_views_between_their_photographs() -> None:
+    from nerfhub.offline.train import stage_fingerprints
+
+    cfg = preset("default")
+    assert cfg.forward_pseudo_views == 32
+    assert preset("paper").forward_pseudo_views == 32
+    off = parse_override(cfg, "forward_pseudo_views=0")
+    prints, off_prints = stage_fingerprints(Path("x"), cfg), stage_fingerprints(Path("x"), off)
+    assert prints["field"] == off_prints["field"]  # the field is reused
+    assert prints["surface"] != off_prints["surface"]  # the culling and the targets are not
+    with pytest.raises(InputError, match="forward_pseudo_views"):
+        parse_override(cfg, "forward_pseudo_views=-1").validate()

@@ -99,8 +99,35 @@ def test_box_bound_scales_the_vertices(sphere: tuple[np.ndarray, np.ndarray]) ->
 def test_node_centred_grid_puts_a_plane_on_its_node() -> None:
     # σ rises along x; the level is crossed exactly at node ix = 5 → unit 5/9
     density = np.broadcast_to(np.arange(10, dtype=np.float32)[:, None, None], (10, 4, 4))
-    vertices, _ = extract_surface(density, SceneSpace.box(1.0), 5.0)
-    np.testing.assert_allclose(vertices[:, 0], -1.0 + 2.0 * 5.0 / 9.0, atol=1e-6)
+    vertices, _faces = extract_surface(density, SceneSpace.box(1.0), 5.0)
+    plane = -1.0 + 2.0 * 5.0 / 9.0
+    assert vertices[:, 0].min() == pytest.approx(plane, abs=1e-6)
+    # every other vertex lies on the box where the material is cut off (closed below)
+    inner = np.abs(vertices[:, 0] - plane) > 1e-6
+    on_box = np.isclose(np.abs(vertices[inner]), 1.0, atol=1e-6).any(axis=1)
+    assert inner.any()
+    assert on_box.all()
+
+
+def _open_edges(vertices: np.ndarray, faces: np.ndarray) -> int:
+    """Edges (between vertex positions) used by one triangle only."""
+    _, merged = np.unique(vertices.round(6), axis=0, return_inverse=True)
+    f = merged.reshape(-1)[faces]
+    edges = np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1)
+    _, counts = np.unique(edges, axis=0, return_counts=True)
+    return int((counts == 1).sum())
+
+
+def test_material_at_the_grid_boundary_is_closed_there() -> None:
+    # a ball cut by the box: the field's density reaches the grid's faces (fern's side
+    # walls), and marching cubes alone would leave the cut open, a hole in every view
+    space = SceneSpace.box(1.0)
+    s = space.from_unit(node_coords())
+    density = (50.0 * np.maximum(0.0, 1.3 - np.linalg.norm(s, axis=-1))).astype(np.float32)
+    vertices, faces = extract_surface(density, space, LEVEL)
+    assert _open_edges(vertices, faces) == 0
+    assert np.isclose(np.abs(vertices), 1.0, atol=1e-6).any(axis=1).sum() > 0
+    assert np.all(np.abs(vertices) <= 1.0 + 1e-6)
 
 
 def ndc_space() -> SceneSpace:
@@ -341,14 +368,20 @@ def test_two_by_two_cells_map_each_corner_to_its_own_texel() -> None:
 
 
 def test_forward_scenes_get_a_far_backdrop_behind_everything() -> None:
-    from nerfhub.offline.surface import BACKDROP_NDC_Z, with_backdrop
+    from nerfhub.offline.surface import BACKDROP_NDC_Z, BACKDROP_SPAN, with_backdrop
 
     space = SceneSpace.ndc(fx=50.0, fy=50.0, width=64.0, height=48.0)
     v0 = np.array([[0.0, 0.0, -2.0], [0.1, 0.0, -2.0], [0.0, 0.1, -2.0]], np.float32)
     f0 = np.array([[0, 1, 2]], np.int32)
     v, f = with_backdrop(v0, f0, space, 5)
-    assert f.shape == (1 + 2 * 4 * 4, 3)
+    n = round(5 * BACKDROP_SPAN)  # the grid's spacing, over the wider span
+    assert f.shape == (1 + 2 * (n - 1) ** 2, 3)
     np.testing.assert_array_equal(f[0], f0[0])
     back = v[3:]
-    np.testing.assert_allclose(space.to_space(back)[:, 2], BACKDROP_NDC_Z, atol=1e-5)
+    ndc = space.to_space(back)
+    np.testing.assert_allclose(ndc[:, 2], BACKDROP_NDC_Z, atol=1e-5)
     assert np.all(back[:, 2] < -2.0)  # behind the scene's geometry
+    # wider than the box: cameras turned from the reference pose see past its sides
+    for axis in (0, 1):
+        np.testing.assert_allclose(ndc[:, axis].max(), BACKDROP_SPAN * space.hi[axis], atol=1e-5)
+        np.testing.assert_allclose(ndc[:, axis].min(), BACKDROP_SPAN * space.lo[axis], atol=1e-5)

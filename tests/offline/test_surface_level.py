@@ -88,8 +88,14 @@ def test_the_surface_sits_where_the_trained_field_crosses_the_level() -> None:
     s[4:] = 5.0  # the step lies between nodes 3 and 4 along x
     space = SceneSpace.box(1.0)
     f = field_of(s, space)
+    def step_face(verts: np.ndarray) -> np.ndarray:
+        """The vertices off the box's walls (where the block is closed), in node units."""
+        node = (verts[:, 0] + 1.0) / 2.0 * (res - 1)  # world x back to node units
+        inside = (np.abs(verts[:, 1:]) < 1.0 - 1e-6).all(axis=1) & (node < res - 1 - 1e-6)
+        assert inside.sum() > 10
+        return node[inside]
+
     verts, _ = extract_surface(f.log_density(), space, f.surface_level(0.5))
-    node = (verts[:, 0] + 1.0) / 2.0 * (res - 1)  # world x back to node units
-    np.testing.assert_allclose(node, 3.0 + 2.0 / 3.0, atol=1e-3)
+    np.testing.assert_allclose(step_face(verts), 3.0 + 2.0 / 3.0, atol=1e-3)
     naive, _ = extract_surface(f.density, space, -np.log(0.5) / f.voxel)
-    assert abs(float(np.median((naive[:, 0] + 1.0) / 2.0 * (res - 1))) - (3.0 + 1.0 / 7.0)) < 0.02
+    assert abs(float(np.median(step_face(naive))) - (3.0 + 1.0 / 7.0)) < 0.02
