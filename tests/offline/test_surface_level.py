@@ -88,6 +88,7 @@ def test_the_surface_sits_where_the_trained_field_crosses_the_level() -> None:
     s[4:] = 5.0  # the step lies between nodes 3 and 4 along x
     space = SceneSpace.box(1.0)
     f = field_of(s, space)
+
     def step_face(verts: np.ndarray) -> np.ndarray:
         """The vertices off the box's walls (where the block is closed), in node units."""
         node = (verts[:, 0] + 1.0) / 2.0 * (res - 1)  # world x back to node units
