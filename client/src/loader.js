@@ -58,10 +58,11 @@ export function hex(buffer) {
   return Array.from(new Uint8Array(buffer), (b) => b.toString(16).padStart(2, '0')).join('');
 }
 
-/** The blobs whose decoding takes longest, fetched first (Draco geometry: ~150 ms for
- * lego's 133k triangles in this machine's Chromium, a PNG ~15 ms), and the rest. */
-export const FIRST_ROLES = ['geometry', 'mlp'];
-export const LATER_ROLES = ['feat0', 'feat1'];
+/** The blob whose decoding takes longest, fetched alone first (Draco geometry: ~150 ms
+ * for lego's 133k triangles in this machine's Chromium, a PNG ~15 ms, the MLP's JSON
+ * ~0.5 ms), and the rest. */
+export const FIRST_ROLES = ['geometry'];
+export const LATER_ROLES = ['feat0', 'feat1', 'mlp'];
 
 /**
  * The moment to request the later blobs, while the first ones still download: when the
@@ -82,7 +83,7 @@ export function startLater(received, size, elapsedMs, firstChunk, leadMs) {
 
 /**
  * Fetch the manifest's four blobs; `onProgress(received, total)` as bytes arrive. The
- * geometry and the MLP are requested at once, the textures when `startLater` says (with
+ * geometry is requested at once, the textures and the MLP when `startLater` says (with
  * `leadMs`, the caller's round-trip estimate; 0 waits for the geometry's last byte) or at
  * the latest when the geometry has arrived. Verifies every blob's sha256;
  * `onBlob(role, ArrayBuffer)` is called as soon as one is verified (the viewer starts

@@ -144,6 +144,18 @@ function context() {
   return { device: state.device.id, qtol, fps };
 }
 
+/** The manifest's time to first byte (Resource Timing: one round trip and the server's
+ * negotiation), or `fallback` where the browser gives no such entry. */
+function roundTrip(fallback) {
+  const entries = performance.getEntriesByType('resource').filter((e) => {
+    const path = new URL(e.name).pathname;
+    return path.startsWith('/scenes/') && !path.endsWith('/cameras');
+  });
+  const e = entries[entries.length - 1];
+  if (e && e.requestStart > 0 && e.responseStart >= e.requestStart) return e.responseStart - e.requestStart;
+  return fallback;
+}
+
 async function loadCameras() {
   if (state.cameras) return state.cameras;
   // a deep link (view=SPLIT:INDEX) renders that camera alone, with no controls: fetch just
@@ -221,8 +233,8 @@ async function load({ pinned = null, initial = false } = {}) {
       manifest,
       (got, total) => { if (seq === state.loadSeq && !state.failed) ui.showLoad(got, total); },
       decodeBlob,
-      // the manifest's round trip: how long before the geometry's end to ask for the rest
-      { leadMs: tManifest - t0 },
+      // one round trip: how long before the geometry's end to ask for the rest
+      { leadMs: roundTrip(tManifest - t0) },
     ),
   ]);
   const tFetched = performance.now();
