@@ -1,15 +1,18 @@
 """One e2e load of the viewer, two checkouts side by side (issue #7's hour: the browser loads).
 
 Run: ``.venv/bin/python benchmarks/bench_viewer_load.py --store STORE --scene NAME
---a OTHER_CHECKOUT/.venv/bin/python [--b .venv/bin/python] [--reps 8] [--network 550]``
+--a OTHER_CHECKOUT/.venv/bin/python [--b .venv/bin/python] [--reps 8] [--network 550 |
+MBPS/RTT_MS] [--device sim-laptop-gpu]``
 
 Starts ``nerfhub serve --store STORE`` once with each interpreter (each serves its own
 checkout's viewer: ``client/``), then loads the scene in Debian's Chromium exactly as
 ``nerfhub bench e2e`` does (``browser_load``: a fresh context, the DevTools throttle, the
 first frame, the capture; no fps window), alternating A and B (ABBA order) for the
-pinned baseline and this browser's negotiated variant. Prints, for each side, the median
-wall time of a load (what the bench stage pays), the median latency (what it measures)
-and the median of each latency part, and B's wall time over A's.
+pinned baseline and the variant negotiated for ``--device`` at 0 dB and 30 fps. Prints,
+for each side and load, the median wall time of a load (what the bench stage pays), the
+median latency, the part before the first frame (manifest + download + decode: what a
+simulated device's load keeps of this browser's, its render being its LUT's) and each
+part, and each side's reduction of that part against its own baseline.
 
 Measured 2026-12-17 on lego (the bench store of 0a3216e, 550 Mbit/s, 16 loads each, 2 cores,
 nothing else running), A = 6b6b7df, B = the viewer preloading its module graph and
@@ -28,6 +31,7 @@ import sys
 import time
 import urllib.request
 from pathlib import Path
+from typing import Any
 
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
@@ -63,6 +67,24 @@ def _serve(python: str, store: Path) -> tuple[subprocess.Popen[bytes], str]:
     raise SystemExit(f"{python} -m nerfhub serve did not start")
 
 
+def _network(text: str) -> tuple[float, float]:
+    """A named network (``e2e.NETWORKS``) or ``MBPS/RTT_MS``, e.g. ``10.1/10``."""
+    if text in e2e.NETWORKS:
+        return e2e.NETWORKS[text]
+    try:
+        mbps, rtt = (float(x) for x in text.split("/"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"{text!r}: a network is one of {', '.join(sorted(e2e.NETWORKS))} or MBPS/RTT_MS"
+        ) from None
+    if mbps <= 0 or rtt < 0:
+        raise argparse.ArgumentTypeError(f"{text!r}: bandwidth must be > 0 and RTT >= 0")
+    return mbps, rtt
+
+
+PARTS = ("manifest_ms", "download_ms", "decode_ms", "render_ms")
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--store", type=Path, required=True)
@@ -70,49 +92,57 @@ def main() -> int:
     ap.add_argument("--a", required=True, help="the other checkout's Python (its .venv)")
     ap.add_argument("--b", default=sys.executable, help="this checkout's Python (default)")
     ap.add_argument("--reps", type=int, default=8)
-    ap.add_argument("--network", default="550", choices=sorted(e2e.NETWORKS))
+    ap.add_argument(
+        "--network", type=_network, default="550", help="a named network or MBPS/RTT_MS"
+    )
+    ap.add_argument(
+        "--device",
+        default=e2e.MEASURED_DEVICE,
+        help="the device class the negotiated load sends (e.g. sim-laptop-gpu)",
+    )
     args = ap.parse_args()
 
     from playwright.sync_api import sync_playwright
 
     servers = {side: _serve(py, args.store) for side, py in (("A", args.a), ("B", args.b))}
-    queries = [
-        f"scene={args.scene}&view=test:0&bench=off&variant=baseline",
-        f"scene={args.scene}&view=test:0&bench=off&device={e2e.MEASURED_DEVICE}",
-    ]
-    runs: dict[str, list[tuple[float, dict[str, object]]]] = {"A": [], "B": []}
+    queries = {
+        "baseline": f"scene={args.scene}&view=test:0&bench=off&variant=baseline",
+        "nerfhub": f"scene={args.scene}&view=test:0&bench=off&device={args.device}&qtol=0&fps=30",
+    }
+    runs: dict[tuple[str, str], list[tuple[float, dict[str, Any]]]] = {}
     try:
         with sync_playwright() as pw:
             browser = pw.chromium.launch(executable_path=str(e2e.CHROMIUM), args=e2e.CHROMIUM_ARGS)
             for rep in range(args.reps):
                 for side in ("A", "B") if rep % 2 == 0 else ("B", "A"):
-                    for query in queries:
+                    for kind, query in queries.items():
                         t = time.perf_counter()
                         load = e2e.browser_load(
-                            browser,
-                            servers[side][1],
-                            query,
-                            e2e.NETWORKS[args.network],
-                            fps_window=False,
+                            browser, servers[side][1], query, args.network, fps_window=False
                         )
-                        runs[side].append((time.perf_counter() - t, load))
+                        runs.setdefault((side, kind), []).append((time.perf_counter() - t, load))
             browser.close()
     finally:
         for proc, _ in servers.values():
             proc.terminate()
-    walls = {}
-    for side, loads in runs.items():
-        walls[side] = statistics.median(w for w, _ in loads)
+    walls, before_render = {}, {}
+    for (side, kind), loads in sorted(runs.items()):
+        walls[side, kind] = statistics.median(w for w, _ in loads)
         latency = statistics.median(float(load["latency_ms"]) for _, load in loads)
-        parts = {
-            p: round(statistics.median(float(load["parts"][p]) for _, load in loads))  # type: ignore[index]
-            for p in ("manifest_ms", "download_ms", "decode_ms", "render_ms")
-        }
+        parts = {p: statistics.median(float(load["parts"][p]) for _, load in loads) for p in PARTS}
+        # what a simulated device's load keeps of this browser's (its render is its LUT's)
+        before_render[side, kind] = statistics.median(
+            sum(float(load["parts"][p]) for p in PARTS[:3]) for _, load in loads
+        )
         print(
-            f"{side}: wall {walls[side]:.2f} s, latency {latency:.0f} ms, parts {parts} "
+            f"{side} {kind:8s} {loads[0][1]['variant']}: wall {walls[side, kind]:.2f} s, "
+            f"latency {latency:.0f} ms, before the first frame {before_render[side, kind]:.0f} "
+            f"ms, parts {', '.join(f'{p[:-3]} {v:.0f}' for p, v in parts.items())} "
             f"({len(loads)} loads)"
         )
-    print(f"B/A wall {walls['B'] / walls['A']:.3f}")
+    for side in ("A", "B"):
+        base, ours = before_render[side, "baseline"], before_render[side, "nerfhub"]
+        print(f"{side}: reduction before the first frame {100 * (1 - ours / base):.1f} %")
     return 0
 
 

@@ -293,6 +293,9 @@ def test_tampered_blob_fails_its_hash(page: Any, server: str) -> None:
     page.route("**/assets/*", tamper)
     page.goto(f"{server}/?scene=small&bench=off")
     text = error_text(page).lower()
+    # the textures' requests may still be in the handler (the geometry failed first): the
+    # page closing under them is not this test's error, nor the next one's
+    page.unroute_all(behavior="ignoreErrors")
     assert "sha256" in text or "hash" in text
 
 
