@@ -176,7 +176,8 @@ def with_table(old: str, table: str) -> str:
     block = f"{BEGIN}\n{table}{END}\n"
     if BEGIN in old and END in old:
         head, rest = old.split(BEGIN, 1)
-        return head + block + rest.split(END, 1)[1].lstrip("\n")
+        after = rest.split(END, 1)[1].lstrip("\n")
+        return head + block + (f"\n{after}" if after else "")
     if not old.strip():
         return block
     return f"{block}\n## Earlier runs\n\n{old}"
