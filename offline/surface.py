@@ -13,7 +13,8 @@ optimization needs GPU days. On a CPU we instead
    trained density, before its activation, at a fixed level (``extract_surface``),
 2. drop the triangles no training camera sees, MobileNeRF's visibility culling of quads
    (``visible_faces``: every triangle that wins at least one sample of the 2×
-   supersampled G-buffer of some training view is kept),
+   supersampled G-buffer of some training view is kept; a forward scene's pseudo views
+   between its photographs count as training views here, ``offline/pseudo.py``),
 3. give each remaining triangle **one texel** of the feature atlas, with unshared vertices
    as MobileNeRF's quads have (``texel_atlas``).
 
