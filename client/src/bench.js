@@ -49,18 +49,30 @@ function median(xs) {
 
 const tick = () => new Promise((r) => setTimeout(r, 0));
 
+const nextFrame = () => new Promise((r) => requestAnimationFrame(r));
+
 /**
  * Measure fps per width.
+ *
+ * With `present`, every frame is drawn to the canvas in an animation-frame loop and timed
+ * from the last frame's end to its own, as the viewer's fps readout times the frames a
+ * user sees: the compositor's work and the wait for the next animation frame included.
+ * Timed offscreen instead (the render and its readback alone), this machine's Chromium
+ * reported 84.7 fps for the built-in scene's width 16 at 100×100 where the viewer then
+ * showed 40.9, and 32.6 for width 48 where it showed 21.4 (2026-12-19): the LUT promised
+ * 30 fps that no load reached.
  * @param {object} o
  * @param {import('./renderer.js').DeferredRenderer} o.deferred the viewer's renderer (its
  *   scene is drawn; its MLP is restored afterwards from o.restoreMLP)
  * @param {object} o.camera the viewer camera {c2w, fx, fy, cx, cy, width, height}
  * @param {number[]} o.widths model widths to measure
  * @param {[number, number]} o.size benchmark canvas
+ * @param {((w: number, h: number) => (() => void)) | null} o.present sizes the canvas to
+ *   the benchmark's and returns what restores it; null times offscreen
  * @param {(fraction: number, text: string) => void} o.onProgress
  * @returns {Promise<{fps: Object<string, number>, duration_s: number, frames: Object<string, number>}>}
  */
-export async function measure({ deferred, camera, widths, size, onProgress = () => {} }) {
+export async function measure({ deferred, camera, widths, size, present = null, onProgress = () => {} }) {
   const [bw, bh] = size;
   const sx = bh / camera.height;
   const cam = {
@@ -72,13 +84,14 @@ export async function measure({ deferred, camera, widths, size, onProgress = () 
     width: bw,
     height: bh,
   };
-  const target = new THREE.WebGLRenderTarget(bw, bh, {
+  const target = present ? null : new THREE.WebGLRenderTarget(bw, bh, {
     type: THREE.UnsignedByteType,
     minFilter: THREE.NearestFilter,
     magFilter: THREE.NearestFilter,
     generateMipmaps: false,
     depthBuffer: false,
   });
+  const restore = present ? present(bw, bh) : null;
   const t0 = performance.now();
   const deadline = t0 + BUDGET_S * 1000;
   const fps = {};
@@ -96,16 +109,22 @@ export async function measure({ deferred, camera, widths, size, onProgress = () 
       const slot = Math.max(0, Math.min(PER_WIDTH_S * 1000, (deadline - performance.now()) / left));
       const start = performance.now();
       const rates = [];
+      let lastEnd = null;
       for (;;) {
+        if (present) await nextFrame();
         const a = performance.now();
         deferred.render(cam, target);
         deferred.sync(target);
-        const dt = Math.max(performance.now() - a, 1e-3);
-        rates.push(1000 / dt);
+        const end = performance.now();
+        // presented: end to end (the first frame of a width has no predecessor of its MLP)
+        const dt = present ? (lastEnd === null ? null : end - lastEnd) : end - a;
+        lastEnd = end;
+        if (dt !== null) rates.push(1000 / Math.max(dt, 1e-3));
         const spent = performance.now() - start;
+        const shown = rates.length ? median(rates).toFixed(2) : '…';
         onProgress((k + Math.min(1, spent / Math.max(slot, 1))) / widths.length,
-          `width ${w}: ${rates.length} frames, ${median(rates).toFixed(2)} fps`);
-        await tick();
+          `width ${w}: ${rates.length} frames, ${shown} fps`);
+        if (!present) await tick();
         if (rates.length >= MAX_FRAMES) break;
         if (rates.length >= MIN_FRAMES && performance.now() - start >= slot) break;
       }
@@ -113,7 +132,8 @@ export async function measure({ deferred, camera, widths, size, onProgress = () 
       frames[String(w)] = rates.length;
     }
   } finally {
-    target.dispose();
+    target?.dispose();
+    restore?.();
   }
   const duration = (performance.now() - t0) / 1000;
   onProgress(1, `done in ${duration.toFixed(1)} s`);

@@ -361,6 +361,12 @@ async function runBenchmark() {
         camera: state.camera,
         widths,
         size,
+        // frames drawn to the canvas, as the fps readout times them (bench.js)
+        present: (w, h) => {
+          const old = state.canvasSize;
+          setCanvasSize(w, h);
+          return () => { if (old) setCanvasSize(old[0], old[1]); };
+        },
         onProgress: (f, text) => ui.benchProgress(f, text),
       });
     } finally {

@@ -242,7 +242,7 @@ def test_benchmark_posts_a_report_the_lut_then_uses(page: Any, server: str) -> N
     device = "bench-test-device"
     before = get_json(f"{server}/scenes/small", {"NeRF-Device-Class": device})
     assert before["decision"]["benchmark_wanted"] is True
-    open_viewer(page, server, f"scene=small&device={device}&bench=on&benchsize=64x64&size=64x64")
+    open_viewer(page, server, f"scene=small&device={device}&bench=on&benchsize=48x40&size=64x64")
     page.wait_for_function("window.__nh.some(e => e.name === 'nerfhub:benchmark')", timeout=90_000)
     done = next(e for e in page.evaluate("window.__nh") if e["name"] == "nerfhub:benchmark")
     detail = done["detail"]
@@ -250,6 +250,11 @@ def test_benchmark_posts_a_report_the_lut_then_uses(page: Any, server: str) -> N
     assert detail["response"]["accepted"] is True, detail
     report = detail["report"]
     assert report["duration_s"] < 60
+    # drawn to the canvas at the benchmark's size (bench.js: frames as a user sees them),
+    # then the canvas is the viewer's again
+    assert report["canvas"] == [48, 40]
+    size = page.evaluate("(c => [c.width, c.height])(document.querySelector('canvas'))")
+    assert size == [64, 64]
     widths = get_json(f"{server}/scenes")["scenes"][0]["widths"]
     assert set(report["fps"]) == {str(w) for w in widths}
     assert all(f > 0 for f in report["fps"].values())
