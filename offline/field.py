@@ -645,13 +645,18 @@ def pack_samples(
 
 
 def render_views(
-    result: FieldResult, cameras: list[Camera], step_voxels: float = 0.5, batch: int = 4096
+    result: FieldResult,
+    cameras: list[Camera],
+    step_voxels: float = 0.5,
+    batch: int = 4096,
+    progress: Callable[[int, int, dict[str, Any]], None] | None = None,
 ) -> list[NDArray[np.float32]]:
     """The field's volume render of each camera's view, (H, W, 3) in [0, 1] over white.
 
     Rendered as training interpolates the grids (softplus and sigmoid after the trilinear
     interpolation) with samples ``step_voxels`` apart (jittered, seed 0) in the cells whose
-    density reaches opacity 1e-3 (dilated by one node); a ray that meets none is white."""
+    density reaches opacity 1e-3 (dilated by one node); a ray that meets none is white.
+    ``progress(done, total, {})`` after each view."""
     import jax
     import jax.numpy as jnp
     from scipy.ndimage import maximum_filter
@@ -687,6 +692,8 @@ def render_views(
             rgb = np.asarray(render(b["pts"], b["ray"], b["start"], jnp.zeros(batch + 1)))
             out[idx[kept]] = np.clip(rgb[: len(kept)], 0.0, 1.0)
         views.append(out.reshape(cam.height, cam.width, 3))
+        if progress is not None:
+            progress(len(views), len(cameras), {})
     return views
 
 

@@ -193,7 +193,11 @@ def _stage_field(
 
 
 def _stage_pseudo(
-    work: Path, field: FieldResult, ds: SceneDataset, config: TrainConfig
+    work: Path,
+    field: FieldResult,
+    ds: SceneDataset,
+    config: TrainConfig,
+    progress: Progress | None = None,
 ) -> tuple[list[Camera], list[NDArray[np.float32]]]:
     """The pseudo views of a forward-facing scene and the field's render of each (cached)."""
     count = config.forward_pseudo_views if ds.scene_type == "forward" else 0
@@ -206,7 +210,10 @@ def _stage_pseudo(
             if z["images"].shape[0] == len(cams):
                 return cams, list(z["images"])
     # sampled as the field trained (forward scenes: a voxel apart, half the samples of 0.5)
-    images = render_views(field, cams, field_config(config, ds.scene_type).step_voxels)
+    bar = None if progress is None else (lambda i, n, info: progress("pseudo views", i, n, info))
+    images = render_views(
+        field, cams, field_config(config, ds.scene_type).step_voxels, progress=bar
+    )
     _save_npz(cache, images=np.stack(images))
     return cams, images
 
@@ -405,7 +412,7 @@ def train_scene(
     field = _stage_field(work, space, ds, config, progress)
     timings["field_s"] = time.perf_counter() - t
     t = time.perf_counter()
-    pseudo_cams, pseudo_images = _stage_pseudo(work, field, ds, config)
+    pseudo_cams, pseudo_images = _stage_pseudo(work, field, ds, config, progress)
     timings["pseudo_s"] = time.perf_counter() - t
     t = time.perf_counter()
     surface = _stage_surface(work, field, ds, config, pseudo_cams)

@@ -479,7 +479,11 @@ def test_the_field_renders_its_views_as_trained() -> None:
     ball = _ball_field(space, 24, 0.5, (0.9, 0.1, 0.1))
     eye = np.array([0.0, -3.0, 0.0])
     c = Camera(40, 30, 40.0, 40.0, 20.0, 15.0, look_at(eye, np.zeros(3)))
-    (img,) = render_views(ball, [c], batch=256)  # several batches, the last one short
+    seen: list[tuple[int, int]] = []
+    (img,) = render_views(  # several batches, the last one short
+        ball, [c], batch=256, progress=lambda i, n, info: seen.append((i, n))
+    )
+    assert seen == [(1, 1)]
     assert img.shape == (30, 40, 3)
     np.testing.assert_allclose(img[15, 20], (0.9, 0.1, 0.1), atol=0.02)  # the ball, opaque
     np.testing.assert_array_equal(img[0, 0], (1.0, 1.0, 1.0))  # no occupied cell: white
