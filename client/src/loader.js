@@ -1,6 +1,6 @@
 // Talking to the nerfhub server: the negotiated manifest, the cameras, the immutable blobs
 // (streamed with progress, sha256-verified with Web Crypto) and their decoding.
-import { BufferAttribute } from 'three';
+import { BufferAttribute, BufferGeometry } from 'three';
 import { DRACOLoader } from 'three/addons/loaders/DRACOLoader.js';
 
 export const DRACO_PATH = '/client/node_modules/three/examples/jsm/libs/draco/';
@@ -64,6 +64,35 @@ export function hex(buffer) {
 export const FIRST_ROLES = ['geometry'];
 export const LATER_ROLES = ['feat0', 'feat1', 'mlp'];
 
+/** How many leading bytes of a blob `fetchAssets` hands to `onHead` (a PNG's signature and
+ * IHDR chunk, with its width and height, are the first 24). */
+export const HEAD_BYTES = 64;
+
+/** The first `n` bytes of `chunks` (Uint8Arrays, in order) as one Uint8Array. */
+function concat(chunks, n) {
+  const out = new Uint8Array(n);
+  let off = 0;
+  for (const c of chunks) {
+    if (off >= n) break;
+    const part = c.byteLength <= n - off ? c : c.subarray(0, n - off);
+    out.set(part, off);
+    off += part.byteLength;
+  }
+  return out;
+}
+
+/** A PNG's width and height from its first 24 bytes (signature, then the IHDR chunk), or
+ * null where they are not a PNG's. Pure. */
+export function pngSize(bytes) {
+  const sig = [0x89, 0x50, 0x4e, 0x47, 0x0d, 0x0a, 0x1a, 0x0a];
+  if (!bytes || bytes.byteLength < 24 || sig.some((b, i) => bytes[i] !== b)) return null;
+  if (String.fromCharCode(bytes[12], bytes[13], bytes[14], bytes[15]) !== 'IHDR') return null;
+  const view = new DataView(bytes.buffer, bytes.byteOffset, bytes.byteLength);
+  const width = view.getUint32(16);
+  const height = view.getUint32(20);
+  return width > 0 && height > 0 ? { width, height } : null;
+}
+
 /**
  * The moment to request the later blobs, while the first ones still download: when the
  * geometry's remaining bytes, at the rate its bytes have come in so far, would take no
@@ -85,14 +114,16 @@ export function startLater(received, size, elapsedMs, firstChunk, leadMs) {
  * Fetch the manifest's four blobs; `onProgress(received, total)` as bytes arrive. The
  * geometry is requested at once, the textures and the MLP when `startLater` says (with
  * `leadMs`, the caller's round-trip estimate; 0 waits for the geometry's last byte) or at
- * the latest when the geometry has arrived. Verifies every blob's sha256;
+ * the latest when the geometry has arrived. `onHead(role, Uint8Array)` is called once per
+ * blob with its first HEAD_BYTES bytes (fewer for a smaller blob) as soon as they are in
+ * (unverified: a header to plan with, e.g. the atlas size of a PNG). Verifies every blob's sha256;
  * `onBlob(role, ArrayBuffer)` is called as soon as one is verified (the viewer starts
  * decoding it while the others still download) and what it returns is kept. Returns
  * {buffers: {role: ArrayBuffer}, bytes, results: {role: onBlob's answer}, timing: {role:
  * {requested, arrived, decoded}}} (performance.now() when the blob was requested, verified
  * and when onBlob's promise settled well; decoded is absent until then).
  */
-export async function fetchAssets(manifest, onProgress = () => {}, onBlob = null, { leadMs = 0 } = {}) {
+export async function fetchAssets(manifest, onProgress = () => {}, onBlob = null, { leadMs = 0, onHead = null } = {}) {
   const assets = manifest.assets || {};
   for (const role of ROLES) {
     if (!assets[role] || !assets[role].url) throw new Error(`The manifest lacks the ${role} asset`);
@@ -127,6 +158,12 @@ export async function fetchAssets(manifest, onProgress = () => {}, onBlob = null
     if (!resp.ok) throw await serverError(resp, a.url);
     const chunks = [];
     let n = 0;
+    let headed = false;
+    const head = () => {
+      if (headed || !onHead) return;
+      headed = true;
+      onHead(role, concat(chunks, Math.min(n, HEAD_BYTES)));
+    };
     if (resp.body && resp.body.getReader) {
       const reader = resp.body.getReader();
       for (;;) {
@@ -136,6 +173,7 @@ export async function fetchAssets(manifest, onProgress = () => {}, onBlob = null
         n += value.byteLength;
         got[role] = n;
         report();
+        if (n >= HEAD_BYTES) head();
         if (role === 'geometry') watchGeometry(n);
       }
     } else {
@@ -145,10 +183,9 @@ export async function fetchAssets(manifest, onProgress = () => {}, onBlob = null
       got[role] = n;
       report();
     }
+    head(); // a blob smaller than HEAD_BYTES, or no streaming body
     if (role === 'geometry') release(); // arrived (or no streaming body): the rest now
-    const bytes = new Uint8Array(n);
-    let off = 0;
-    for (const c of chunks) { bytes.set(c, off); off += c.byteLength; }
+    const bytes = concat(chunks, n);
     if (!crypto.subtle) throw new Error('Web Crypto (crypto.subtle) is unavailable: the page must be served from a secure context');
     const digest = hex(await crypto.subtle.digest('SHA-256', bytes));
     if (digest !== String(a.sha256).toLowerCase()) {
@@ -188,16 +225,44 @@ function dracoLoader() {
   if (!draco) {
     draco = new DRACOLoader();
     draco.setDecoderPath(DRACO_PATH);
+    // one worker: a load decodes one geometry, and it must go to the worker that
+    // preloadDecoders warmed (a second would start cold: its own WASM instance)
+    draco.setWorkerLimit(1);
   }
   return draco;
 }
 
-/** Fetch and compile the Draco decoder (WASM, in its worker) now, while the manifest and
- * the blobs are still on their way, instead of when the geometry has arrived. */
+/** One triangle, Draco-encoded (DracoPy 1.x `encode` of (0,0,0), (1,0,0), (0,1,0)): what
+ * warmDecoders decodes to start the decoder's worker. */
+const WARMUP_DRC = 'RFJBQ08CAgEBAAAAAwEAAQAAAQf/AREB/wAAAQAJAwAAAgABAQADA1UVrSoDBHCBMRAAAAAA/z8AAAAAAAAAAAAAAAAAAAAAgD8O';
+
+/** Fetch the Draco decoder's code (its JS and WASM) now, while the manifest is on its way. */
 export function preloadDecoders() {
   try {
     dracoLoader().preload();
   } catch { /* decodeGeometry reports a decoder that cannot load */ }
+}
+
+/**
+ * Start the Draco decoder's worker now, while the geometry downloads: decode one triangle,
+ * which creates the worker and instantiates its WASM there — otherwise both happen when the
+ * geometry has arrived (three's DRACOLoader creates workers at the first parse; lego's 133k
+ * triangles decoded in ~85 ms warm against ~170 ms cold in this machine's Chromium,
+ * 2026-12-20). Call it once the manifest has arrived: earlier, its CPU time (~60 ms here)
+ * slows the page's own start and the manifest request. Once per page; returns a promise of
+ * whether the decoder is warm (never rejects: decodeGeometry reports a decoder that cannot load).
+ */
+let warming = null;
+export function warmDecoders() {
+  if (!warming) {
+    try {
+      const bin = Uint8Array.from(atob(WARMUP_DRC), (c) => c.charCodeAt(0));
+      warming = decodeGeometry(bin.buffer).then(() => true, () => false);
+    } catch {
+      warming = Promise.resolve(false);
+    }
+  }
+  return warming;
 }
 
 /** The decoding of one verified blob, by role: Draco, PNG, PNG, JSON. */
@@ -233,7 +298,7 @@ export function decodeGeometry(buffer) {
  * vertices per triangle, in the decoder's triangle order) with those UVs.
  */
 export function implicitTexels(geometry, width, height) {
-  const g = geometry.index ? geometry.toNonIndexed() : geometry;
+  const g = geometry.index ? unshared(geometry) : geometry;
   const n = g.getAttribute('position').count;
   const faces = Math.floor(n / 3);
   if (faces > width * height) {
@@ -247,6 +312,33 @@ export function implicitTexels(geometry, width, height) {
   }
   g.setAttribute('uv', new BufferAttribute(uv, 2));
   return g;
+}
+
+/** An indexed geometry's attributes expanded to one vertex per index, in index order (what
+ * three's toNonIndexed does, on the typed arrays directly: ~4x faster for lego's 133k
+ * triangles). Non-interleaved attributes, as DRACOLoader gives. */
+function unshared(geometry) {
+  const index = geometry.index.array;
+  const out = new BufferGeometry();
+  for (const [name, attr] of Object.entries(geometry.attributes)) {
+    if (attr.isInterleavedBufferAttribute) return geometry.toNonIndexed();
+    const size = attr.itemSize;
+    const src = attr.array;
+    const dst = new src.constructor(index.length * size);
+    if (size === 3) {
+      for (let i = 0, j = 0; i < index.length; i++, j += 3) {
+        const k = index[i] * 3;
+        dst[j] = src[k]; dst[j + 1] = src[k + 1]; dst[j + 2] = src[k + 2];
+      }
+    } else {
+      for (let i = 0; i < index.length; i++) {
+        const k = index[i] * size;
+        for (let c = 0; c < size; c++) dst[i * size + c] = src[k + c];
+      }
+    }
+    out.setAttribute(name, new BufferAttribute(dst, size, attr.normalized));
+  }
+  return out;
 }
 
 /** PNG bytes -> ImageBitmap, unpremultiplied, no colour conversion (features live in alpha too). */

@@ -2,7 +2,10 @@
 // MobileNeRF, measure fps, run the smoothness benchmark. See client/README.md.
 import * as THREE from 'three';
 import { DeferredRenderer, featureTexture } from './renderer.js';
-import { fetchManifest, fetchAssets, decodeBlob, preloadDecoders, implicitTexels, getJSON } from './loader.js';
+import {
+  fetchManifest, fetchAssets, decodeBlob, preloadDecoders, warmDecoders, implicitTexels, pngSize,
+  getJSON,
+} from './loader.js';
 import { deviceClass } from './device.js';
 import { fromRecord, resized, meanPose, ViewControls } from './camera.js';
 import { measure, postReport, recordRun, recordedRun, userAgentLabel } from './bench.js';
@@ -217,6 +220,7 @@ async function load({ pinned = null, initial = false } = {}) {
   const manifest = await fetchManifest(state.scene, { ...context(), variant: pinned });
   const tManifest = performance.now();
   if (seq !== state.loadSeq) return;
+  warmDecoders(); // its worker starts while the geometry downloads (once per page)
   const sameVariant = !initial && state.installed === manifest.variant.id;
   state.manifest = manifest;
   window.nerfhub.manifest = manifest;
@@ -226,15 +230,31 @@ async function load({ pinned = null, initial = false } = {}) {
     return;
   }
   // every blob is decoded as soon as it has arrived and been verified, while the others
-  // still download; what is left after the last one is the decode part of the latency
+  // still download; what is left after the last one is the decode part of the latency.
+  // Geometry without texture coordinates (qt 0: triangle k samples texel k) gets them as
+  // soon as it is decoded and the atlas size is known from feat0's PNG header (its first
+  // bytes), still while the textures download
+  let atlasFromHeader;
+  const atlas = new Promise((resolve) => { atlasFromHeader = resolve; });
+  const decode = (role, buffer) => {
+    if (role === 'feat0') atlasFromHeader(null); // verified, no header seen: decide later
+    if (role !== 'geometry') return decodeBlob(role, buffer);
+    return decodeBlob(role, buffer).then(async (g) => {
+      if (g.getAttribute('uv')) return { geometry: g, uv: true, implicit: null };
+      const size = await atlas;
+      const implicit = size && { ...size, geometry: implicitTexels(g, size.width, size.height) };
+      return { geometry: g, uv: false, implicit };
+    });
+  };
+  const onHead = (role, head) => { if (role === 'feat0') atlasFromHeader(pngSize(head)); };
   const [cameras, { bytes, results, timing }] = await Promise.all([
     loadCameras(),
     fetchAssets(
       manifest,
       (got, total) => { if (seq === state.loadSeq && !state.failed) ui.showLoad(got, total); },
-      decodeBlob,
+      decode,
       // one round trip: how long before the geometry's end to ask for the rest
-      { leadMs: roundTrip(tManifest - t0) },
+      { leadMs: roundTrip(tManifest - t0), onHead },
     ),
   ]);
   const tFetched = performance.now();
@@ -243,10 +263,15 @@ async function load({ pinned = null, initial = false } = {}) {
   const [decoded, img0, img1, mlp] = await Promise.all(
     ['geometry', 'feat0', 'feat1', 'mlp'].map((role) => results[role]),
   );
-  // no texture coordinates (qt 0): triangle k samples texel k
-  const geometry = decoded.getAttribute('uv') ? decoded : implicitTexels(decoded, img0.width, img0.height);
   if (img0.width !== img1.width || img0.height !== img1.height) {
     throw new Error(`The feature textures differ in size (${img0.width}×${img0.height} vs ${img1.width}×${img1.height})`);
+  }
+  let geometry = decoded.geometry;
+  if (!decoded.uv) {
+    const pre = decoded.implicit;
+    geometry = pre && pre.width === img0.width && pre.height === img0.height
+      ? pre.geometry
+      : implicitTexels(geometry, img0.width, img0.height);
   }
   state.deferred.setVariant({
     geometry,

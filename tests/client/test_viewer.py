@@ -145,6 +145,77 @@ def test_the_textures_are_asked_for_one_lead_before_the_geometry_ends(
     assert cases == [True, False, True, False, False]
 
 
+def test_each_blob_head_is_handed_over_and_a_png_header_gives_the_atlas(
+    page: Any, server: str
+) -> None:
+    open_viewer(page, server, "scene=small&view=test:0&bench=off")
+    got = page.evaluate(
+        """async () => {
+          const { fetchAssets, pngSize, decodePNG, HEAD_BYTES } = await import('/client/src/loader.js');
+          const heads = {};
+          const { buffers } = await fetchAssets(window.nerfhub.manifest, () => {}, null, {
+            onHead: (role, head) => { heads[role] = (heads[role] || []).concat([Array.from(head)]); },
+          });
+          const img = await decodePNG(buffers.feat0, 'feat0');
+          const first = (role) => Array.from(new Uint8Array(buffers[role]).subarray(0, HEAD_BYTES));
+          return {
+            calls: Object.fromEntries(Object.entries(heads).map(([r, h]) => [r, h.length])),
+            same: Object.fromEntries(Object.keys(heads).map((r) => [r, JSON.stringify(heads[r][0]) === JSON.stringify(first(r))])),
+            size: pngSize(new Uint8Array(heads.feat0[0])),
+            image: { width: img.width, height: img.height },
+            notPNG: pngSize(new Uint8Array(heads.mlp[0])),
+            short: pngSize(new Uint8Array(heads.feat0[0]).subarray(0, 20)),
+          };
+        }"""
+    )
+    assert got["calls"] == {"geometry": 1, "feat0": 1, "feat1": 1, "mlp": 1}  # once each
+    assert all(got["same"].values()), got["same"]  # the blob's own first bytes
+    assert got["size"] == got["image"]  # the atlas size, before the image is decoded
+    assert got["notPNG"] is None and got["short"] is None
+
+
+def test_implicit_texels_unshare_in_index_order(page: Any, server: str) -> None:
+    open_viewer(page, server, "scene=small&view=test:0&bench=off")
+    got = page.evaluate(
+        """async () => {
+          const THREE = await import('three');
+          const { implicitTexels } = await import('/client/src/loader.js');
+          const g = new THREE.BufferGeometry();
+          g.setAttribute('position', new THREE.BufferAttribute(new Float32Array([0,0,0, 1,0,0, 0,1,0, 1,1,0]), 3));
+          g.setIndex([0, 1, 2, 2, 1, 3, 3, 0, 1]);
+          const want = g.toNonIndexed().getAttribute('position').array;
+          const out = implicitTexels(g, 2, 2);
+          let tooMany = null;
+          try { implicitTexels(g, 1, 2); } catch (e) { tooMany = e.message; }
+          return {
+            position: Array.from(out.getAttribute('position').array),
+            want: Array.from(want),
+            uv: Array.from(out.getAttribute('uv').array),
+            indexed: out.index !== null,
+            tooMany,
+          };
+        }"""
+    )
+    assert got["position"] == got["want"]
+    assert not got["indexed"]
+    # triangle k samples texel k of the 2x2 atlas, rows from the top (docs/formats.md)
+    texel = [(0.25, 0.75), (0.75, 0.75), (0.25, 0.25)]
+    assert got["uv"] == [c for k in range(3) for _ in range(3) for c in texel[k]]
+    assert "3 triangles, more than the 1×2 atlas" in got["tooMany"]
+
+
+def test_the_draco_decoder_is_warmed_once(page: Any, server: str) -> None:
+    open_viewer(page, server, "scene=small&view=test:0&bench=off")
+    got = page.evaluate(
+        """async () => {
+          const { warmDecoders } = await import('/client/src/loader.js');
+          const a = warmDecoders();
+          return { same: a === warmDecoders(), warm: await a };
+        }"""
+    )
+    assert got == {"same": True, "warm": True}
+
+
 # -- the same pixels as the reference renderer ------------------------------------------------
 def _pick(store: Path) -> list[str]:
     """A variant of the narrowest and of the widest width (the best of each)."""
