@@ -15,7 +15,23 @@ export function formatBytes(n) {
   return `${(n / 1024 / 1024).toFixed(2)} MiB`;
 }
 
+/** The least time between two progress updates, ms: each update is a new frame for the
+ * compositor, ~40-100 ms of CPU apiece in this machine's software GPU (SwiftShader), taken
+ * from the decoder and the download (2026-12-20); a few updates a second read as smooth. */
+export const PROGRESS_EVERY_MS = 250;
+let lastProgress = -Infinity;
+
+/** Whether a progress update at `now` (ms) is due, the one before at `last`: the first
+ * (nothing received yet), the last (`received` == `total`), or PROGRESS_EVERY_MS after the
+ * one before. Pure. */
+export function progressDue(now, last, received, total) {
+  return received >= total || received === 0 || now - last >= PROGRESS_EVERY_MS;
+}
+
 export function showLoad(received, total) {
+  const now = performance.now();
+  if (!progressDue(now, lastProgress, received, total)) return;
+  lastProgress = now;
   const bar = $('load-progress');
   const box = $('loading');
   if (box) box.hidden = false;

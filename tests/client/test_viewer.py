@@ -204,6 +204,24 @@ def test_implicit_texels_unshare_in_index_order(page: Any, server: str) -> None:
     assert "3 triangles, more than the 1×2 atlas" in got["tooMany"]
 
 
+def test_progress_updates_are_spaced_out(page: Any, server: str) -> None:
+    open_viewer(page, server, "scene=small&view=test:0&bench=off")
+    cases = page.evaluate(
+        """async () => {
+          const { progressDue, PROGRESS_EVERY_MS: every } = await import('/client/src/ui.js');
+          // (now, the update before, received, total)
+          return [
+            progressDue(0, -Infinity, 10, 100),      // the first: due
+            progressDue(100, 0, 0, 100),             // nothing yet (a new load): due
+            progressDue(every - 1, 0, 50, 100),      // too soon: not due
+            progressDue(every, 0, 50, 100),          // spaced out: due
+            progressDue(1, 0, 100, 100),             // the last byte: always due
+          ];
+        }"""
+    )
+    assert cases == [True, True, False, True, True]
+
+
 def test_the_draco_decoder_is_warmed_once(page: Any, server: str) -> None:
     open_viewer(page, server, "scene=small&view=test:0&bench=off")
     got = page.evaluate(
