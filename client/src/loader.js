@@ -226,7 +226,7 @@ function dracoLoader() {
     draco = new DRACOLoader();
     draco.setDecoderPath(DRACO_PATH);
     // one worker: a load decodes one geometry, and it must go to the worker that
-    // preloadDecoders warmed (a second would start cold: its own WASM instance)
+    // warmDecoders started (a second would start cold: its own WASM instance)
     draco.setWorkerLimit(1);
   }
   return draco;
@@ -243,6 +243,8 @@ export function preloadDecoders() {
   } catch { /* decodeGeometry reports a decoder that cannot load */ }
 }
 
+let warming = null;
+
 /**
  * Start the Draco decoder's worker now, while the geometry downloads: decode one triangle,
  * which creates the worker and instantiates its WASM there — otherwise both happen when the
@@ -252,7 +254,6 @@ export function preloadDecoders() {
  * slows the page's own start and the manifest request. Once per page; returns a promise of
  * whether the decoder is warm (never rejects: decodeGeometry reports a decoder that cannot load).
  */
-let warming = null;
 export function warmDecoders() {
   if (!warming) {
     try {
