@@ -151,16 +151,18 @@ def test_each_blob_head_is_handed_over_and_a_png_header_gives_the_atlas(
     open_viewer(page, server, "scene=small&view=test:0&bench=off")
     got = page.evaluate(
         """async () => {
-          const { fetchAssets, pngSize, decodePNG, HEAD_BYTES } = await import('/client/src/loader.js');
+          const L = await import('/client/src/loader.js');
           const heads = {};
-          const { buffers } = await fetchAssets(window.nerfhub.manifest, () => {}, null, {
-            onHead: (role, head) => { heads[role] = (heads[role] || []).concat([Array.from(head)]); },
+          const { buffers } = await L.fetchAssets(window.nerfhub.manifest, () => {}, null, {
+            onHead: (role, head) => { (heads[role] = heads[role] || []).push(Array.from(head)); },
           });
-          const img = await decodePNG(buffers.feat0, 'feat0');
-          const first = (role) => Array.from(new Uint8Array(buffers[role]).subarray(0, HEAD_BYTES));
+          const img = await L.decodePNG(buffers.feat0, 'feat0');
+          const first = (r) => Array.from(new Uint8Array(buffers[r]).subarray(0, L.HEAD_BYTES));
+          const same = (r) => JSON.stringify(heads[r][0]) === JSON.stringify(first(r));
+          const pngSize = L.pngSize;
           return {
             calls: Object.fromEntries(Object.entries(heads).map(([r, h]) => [r, h.length])),
-            same: Object.fromEntries(Object.keys(heads).map((r) => [r, JSON.stringify(heads[r][0]) === JSON.stringify(first(r))])),
+            same: Object.fromEntries(Object.keys(heads).map((r) => [r, same(r)])),
             size: pngSize(new Uint8Array(heads.feat0[0])),
             image: { width: img.width, height: img.height },
             notPNG: pngSize(new Uint8Array(heads.mlp[0])),
@@ -171,7 +173,8 @@ def test_each_blob_head_is_handed_over_and_a_png_header_gives_the_atlas(
     assert got["calls"] == {"geometry": 1, "feat0": 1, "feat1": 1, "mlp": 1}  # once each
     assert all(got["same"].values()), got["same"]  # the blob's own first bytes
     assert got["size"] == got["image"]  # the atlas size, before the image is decoded
-    assert got["notPNG"] is None and got["short"] is None
+    assert got["notPNG"] is None
+    assert got["short"] is None
 
 
 def test_implicit_texels_unshare_in_index_order(page: Any, server: str) -> None:
@@ -181,7 +184,8 @@ def test_implicit_texels_unshare_in_index_order(page: Any, server: str) -> None:
           const THREE = await import('three');
           const { implicitTexels } = await import('/client/src/loader.js');
           const g = new THREE.BufferGeometry();
-          g.setAttribute('position', new THREE.BufferAttribute(new Float32Array([0,0,0, 1,0,0, 0,1,0, 1,1,0]), 3));
+          const corners = new Float32Array([0, 0, 0, 1, 0, 0, 0, 1, 0, 1, 1, 0]);
+          g.setAttribute('position', new THREE.BufferAttribute(corners, 3));
           g.setIndex([0, 1, 2, 2, 1, 3, 3, 0, 1]);
           const want = g.toNonIndexed().getAttribute('position').array;
           const out = implicitTexels(g, 2, 2);
