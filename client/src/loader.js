@@ -1,6 +1,6 @@
 // Talking to the nerfhub server: the negotiated manifest, the cameras, the immutable blobs
 // (streamed with progress, sha256-verified with Web Crypto) and their decoding.
-import { BufferAttribute, BufferGeometry } from 'three';
+import { BufferAttribute } from 'three';
 import { DRACOLoader } from 'three/addons/loaders/DRACOLoader.js';
 
 export const DRACO_PATH = '/client/node_modules/three/examples/jsm/libs/draco/';
@@ -299,7 +299,7 @@ export function decodeGeometry(buffer) {
  * vertices per triangle, in the decoder's triangle order) with those UVs.
  */
 export function implicitTexels(geometry, width, height) {
-  const g = geometry.index ? unshared(geometry) : geometry;
+  const g = geometry.index ? geometry.toNonIndexed() : geometry;
   const n = g.getAttribute('position').count;
   const faces = Math.floor(n / 3);
   if (faces > width * height) {
@@ -313,33 +313,6 @@ export function implicitTexels(geometry, width, height) {
   }
   g.setAttribute('uv', new BufferAttribute(uv, 2));
   return g;
-}
-
-/** An indexed geometry's attributes expanded to one vertex per index, in index order (what
- * three's toNonIndexed does, on the typed arrays directly: ~4x faster for lego's 133k
- * triangles). Non-interleaved attributes, as DRACOLoader gives. */
-function unshared(geometry) {
-  const index = geometry.index.array;
-  const out = new BufferGeometry();
-  for (const [name, attr] of Object.entries(geometry.attributes)) {
-    if (attr.isInterleavedBufferAttribute) return geometry.toNonIndexed();
-    const size = attr.itemSize;
-    const src = attr.array;
-    const dst = new src.constructor(index.length * size);
-    if (size === 3) {
-      for (let i = 0, j = 0; i < index.length; i++, j += 3) {
-        const k = index[i] * 3;
-        dst[j] = src[k]; dst[j + 1] = src[k + 1]; dst[j + 2] = src[k + 2];
-      }
-    } else {
-      for (let i = 0; i < index.length; i++) {
-        const k = index[i] * size;
-        for (let c = 0; c < size; c++) dst[i * size + c] = src[k + c];
-      }
-    }
-    out.setAttribute(name, new BufferAttribute(dst, size, attr.normalized));
-  }
-  return out;
 }
 
 /** PNG bytes -> ImageBitmap, unpremultiplied, no colour conversion (features live in alpha too). */

@@ -177,7 +177,7 @@ def test_each_blob_head_is_handed_over_and_a_png_header_gives_the_atlas(
     assert got["short"] is None
 
 
-def test_implicit_texels_unshare_in_index_order(page: Any, server: str) -> None:
+def test_implicit_texels_follow_the_decoded_triangle_order(page: Any, server: str) -> None:
     open_viewer(page, server, "scene=small&view=test:0&bench=off")
     got = page.evaluate(
         """async () => {
