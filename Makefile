@@ -1,6 +1,6 @@
 # The two commands of the README's quick start are `make demo` and `make test`; each sets
 # up what it needs by itself (scripts/setup.sh is idempotent and quick when nothing changed).
-.PHONY: setup demo test lint typecheck unit bench bench-all bench-renderer bench-training bench-texels bench-search bench-field bench-profile bench-negotiation bench-server bench-e2e clean
+.PHONY: setup demo test lint typecheck unit bench bench-all bench-stores bench-renderer bench-training bench-texels bench-search bench-field bench-profile bench-negotiation bench-server bench-e2e clean
 
 VENV := .venv/bin
 
@@ -59,9 +59,11 @@ bench-server: setup
 	$(VENV)/python benchmarks/bench_server.py
 
 # The end-to-end evaluation (issue 7) serves stores built by `nerfhub build` at the default
-# preset into benchmarks/stores/ (once; lego ~26 min, fern ~50 min on 2 cores, resumed if
-# interrupted) and the built-in scene (the demo's build, a few minutes), then drives
-# Chromium: docs/results/e2e.md.
+# preset into benchmarks/stores/ (once, resumed if interrupted; alone on 2 cores lego takes
+# ~11 min, fern ~32, the built-in scene ~1, 2026-12-20) and drives Chromium:
+# docs/results/e2e.md. The stores build two at a time, fern (the longest) first: training
+# leaves ~20 % of the 2 cores idle, and lego and the built-in scene fit beside fern's
+# training (the three in ~38 min against 43 one after another, the same catalogs).
 SHARED := ../shared/data
 STORES := benchmarks/stores
 E2E_OUT := benchmarks/results/e2e
@@ -75,7 +77,13 @@ $(STORES)/fern/catalogs/fern.json:
 $(STORES)/builtin/store/catalogs/builtin.json:
 	$(VENV)/nerfhub demo --home $(STORES)/builtin --no-serve
 
-bench-e2e: setup $(STORES)/lego/catalogs/lego.json $(STORES)/fern/catalogs/fern.json $(STORES)/builtin/store/catalogs/builtin.json
+BENCH_STORES := $(STORES)/fern/catalogs/fern.json $(STORES)/lego/catalogs/lego.json \
+  $(STORES)/builtin/store/catalogs/builtin.json
+
+bench-stores: setup
+	$(MAKE) -j2 $(BENCH_STORES)
+
+bench-e2e: bench-stores
 	@scripts/setup.sh --browser
 	$(VENV)/nerfhub bench e2e --out $(E2E_OUT) --store $(STORES)/lego --scene lego \
 	  --store $(STORES)/fern --scene fern --store $(STORES)/builtin/store --scene builtin
