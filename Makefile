@@ -63,7 +63,7 @@ bench-server: setup
 # ~11 min, fern ~32, the built-in scene ~1, 2026-12-20) and drives Chromium:
 # docs/results/e2e.md. The stores build two at a time, fern (the longest) first: training
 # leaves ~20 % of the 2 cores idle, and lego and the built-in scene fit beside fern's
-# training (the three in ~38 min against 43 one after another, the same catalogs).
+# training (the three in 36.3 min against 43.2 one after another, the same catalogs).
 SHARED := ../shared/data
 STORES := benchmarks/stores
 E2E_OUT := benchmarks/results/e2e
