@@ -187,20 +187,20 @@ def test_implicit_texels_follow_the_decoded_triangle_order(page: Any, server: st
           const corners = new Float32Array([0, 0, 0, 1, 0, 0, 0, 1, 0, 1, 1, 0]);
           g.setAttribute('position', new THREE.BufferAttribute(corners, 3));
           g.setIndex([0, 1, 2, 2, 1, 3, 3, 0, 1]);
-          const want = g.toNonIndexed().getAttribute('position').array;
           const out = implicitTexels(g, 2, 2);
           let tooMany = null;
           try { implicitTexels(g, 1, 2); } catch (e) { tooMany = e.message; }
           return {
             position: Array.from(out.getAttribute('position').array),
-            want: Array.from(want),
             uv: Array.from(out.getAttribute('uv').array),
             indexed: out.index !== null,
             tooMany,
           };
         }"""
     )
-    assert got["position"] == got["want"]
+    # one vertex per index, in index order: triangle k is corners (0,1,2), (2,1,3), (3,0,1)
+    corners = [(0, 0, 0), (1, 0, 0), (0, 1, 0), (1, 1, 0)]
+    assert got["position"] == [c for i in (0, 1, 2, 2, 1, 3, 3, 0, 1) for c in corners[i]]
     assert not got["indexed"]
     # triangle k samples texel k of the 2x2 atlas, rows from the top (docs/formats.md)
     texel = [(0.25, 0.75), (0.75, 0.75), (0.25, 0.25)]
