@@ -12,7 +12,7 @@ records:
   ``/assets`` blob minus the manifest request's ``startTime``), and the viewer's
   first-frame event: ``latency_ms`` (request to first rendered frame, the paper's latency)
   with ``parts`` ``{manifest_ms, download_ms, decode_ms, render_ms}``;
-- **bytes** (the four blobs);
+- **bytes** (the four blobs; and on the wire, where the MLP's JSON goes out gzip'd);
 - **quality**: PSNR/SSIM of ``window.nerfhub.capture()`` against the highest-quality
   variant's frame in the same browser (``ref``), and against the dataset's ground-truth
   image where the catalog's provenance names a dataset folder that exists (``gt``);
@@ -393,6 +393,8 @@ def browser_load(
         "width": int(manifest["variant"]["width"]),
         "rule": (manifest.get("decision") or {}).get("rule"),
         "bytes": int(detail["bytes"]),
+        # what crossed the network for the blobs (JSON ones gzip'd: docs/serving.md)
+        "wire_bytes": sum(int(e["encodedBodySize"]) for e in timing if "/assets/" in e["name"]),
         "latency_ms": float(detail["latency_ms"]),
         "parts": {k: float(v) for k, v in (detail.get("parts") or {}).items()},
         # per blob: when it arrived and was decoded (ms from the request), its bytes
@@ -702,6 +704,7 @@ def points(run: SceneRun) -> list[dict[str, Any]]:
                         "decode_ms": summary([ld["parts"].get("decode_ms") for ld in loads]),
                         "render_ms": summary([s["render_ms"] for s in seen]),
                         "bytes": summary([ld["bytes"] for ld in loads]),
+                        "wire_bytes": summary([ld.get("wire_bytes") for ld in loads]),
                         "fps": summary([s["fps"] for s in fps_seen]),
                         "psnr_ref_db": summary([ld["psnr_ref_db"] for ld in loads]),
                         "ssim_ref": summary([ld["ssim_ref"] for ld in loads]),
@@ -748,6 +751,8 @@ def headline(run: SceneRun, rows: list[dict[str, Any]]) -> dict[str, Any]:
             "baseline_latency_ms": med(b["latency_ms"]),
             "bytes": bn,
             "baseline_bytes": bb,
+            "wire_bytes": med(n.get("wire_bytes")),
+            "baseline_wire_bytes": med(b.get("wire_bytes")),
             "size_reduction": None if not (bn and bb) else 1.0 - bn / bb,
             "network": {"mbps": run.networks[net][0], "rtt_ms": run.networks[net][1]},
         }
@@ -986,8 +991,9 @@ def report_md(doc: dict[str, Any]) -> str:
         "the dataset view is there (else against the reference frame).",
         "",
         "| scene | network | device | variant | latency ms (baseline) | latency reduction "
-        "| bytes (baseline) | PSNR drop (dB) | SSIM drop | basis | fps | baseline fps |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "| bytes (baseline) | on the wire (baseline) | PSNR drop (dB) | SSIM drop | basis "
+        "| fps | baseline fps |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
 
     def num(x: float | None, fmt: str) -> str:
@@ -1000,6 +1006,8 @@ def report_md(doc: dict[str, Any]) -> str:
                 f"| {h['variant']} | {num(h['latency_ms'], '.0f')} "
                 f"({num(h['baseline_latency_ms'], '.0f')}) | {_pct(h['latency_reduction'])} "
                 f"| {num(h['bytes'], ',.0f')} ({num(h['baseline_bytes'], ',.0f')}) "
+                f"| {num(h.get('wire_bytes'), ',.0f')} "
+                f"({num(h.get('baseline_wire_bytes'), ',.0f')}) "
                 f"| {num(h['psnr_drop_db'], '.2f')} | {num(h['ssim_drop'], '.4f')} "
                 f"| {h['psnr_basis']} | {num(h['fps'], '.1f')} | {num(h['baseline_fps'], '.1f')} |"
             )

@@ -23,6 +23,7 @@ from nerfhub.cache.store import check_sha256
 from nerfhub.errors import InputError, NerfhubError
 from nerfhub.server.admin import check_bearer, has_bearer, resolve_token
 from nerfhub.server.assets import EXPOSE, handle_asset
+from nerfhub.server.coding import CodedMemo
 from nerfhub.server.conditional import none_match
 from nerfhub.server.context import ACCEPT_CH, HEADER_DEVICE, HEADER_FPS, HEADER_TOLERANCE
 from nerfhub.server.edge import GENERATION_HEADER, EdgeSource, NotInEdgeMode, check_admin_body
@@ -40,6 +41,7 @@ METRICS = web.AppKey("metrics", Metrics)
 TOKEN = web.AppKey("admin_token", str)
 STARTED = web.AppKey("started", float)
 RATE = web.AppKey("lut_rate", dict)
+CODED = web.AppKey("coded_blobs", CodedMemo)
 
 PACKAGED_CLIENT = Path(__file__).resolve().parent.parent / "client"
 
@@ -296,6 +298,7 @@ def create_app(settings: Settings) -> web.Application:
     app[METRICS] = Metrics(help=dict(HELP))
     app[STARTED] = time.monotonic()
     app[RATE] = defaultdict(deque)
+    app[CODED] = CodedMemo()
     app[TOKEN] = resolve_token(
         settings.admin_token, settings.token_file or settings.state_dir / "admin-token"
     )
@@ -331,4 +334,4 @@ def create_app(settings: Settings) -> web.Application:
     return app
 
 
-__all__ = ["ACCEPT_CH", "METRICS", "SETTINGS", "SOURCE", "TOKEN", "create_app"]
+__all__ = ["ACCEPT_CH", "CODED", "METRICS", "SETTINGS", "SOURCE", "TOKEN", "create_app"]

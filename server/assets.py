@@ -4,6 +4,7 @@ The decision (status, ranges, validators) is ``conditional.evaluate``'s, a pure 
 this module only does the I/O: the body goes out with ``loop.sendfile`` straight from the
 store's (or the edge cache's) file — zero-copy where the transport allows it — and
 ``multipart/byteranges`` bodies interleave the part headers with sendfile'd slices.
+JSON blobs also have a gzip representation (``coding``), sent to clients that accept it.
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ from typing import IO, Any
 from aiohttp import web
 
 from nerfhub.errors import NerfhubError
+from nerfhub.server.coding import Coded, CodedMemo, codable, code, coded_etag, wants_gzip
 from nerfhub.server.conditional import (
     IMMUTABLE_CACHE_CONTROL,
     etag_for,
@@ -75,22 +77,84 @@ def _open(path: object) -> IO[bytes]:
     return open(path, "rb")  # type: ignore[call-overload,no-any-return]
 
 
-async def serve_blob(request: web.Request, blob: BlobFile, metrics: Metrics) -> web.StreamResponse:
-    """Answer ``request`` for ``blob`` (complete and verified, on local disk)."""
+def _read_all(path: object) -> bytes:
+    with open(path, "rb") as fh:  # type: ignore[call-overload]
+        return fh.read()  # type: ignore[no-any-return]
+
+
+def _status_only(status: int, headers: dict[str, str]) -> web.Response:
+    """The bodiless or error answers: 304, 412, 416."""
+    if status == 416:
+        headers["Content-Type"] = "application/json"
+        body = b'{"error": {"status": 416, "message": "range not satisfiable"}}'
+        return web.Response(status=416, body=body, headers=headers)
+    if status == 412:
+        headers["Content-Type"] = "application/json"
+        body = b'{"error": {"status": 412, "message": "precondition failed"}}'
+        return web.Response(status=412, body=body, headers=headers)
+    return web.Response(status=304, headers=headers)
+
+
+async def _coded(memo: CodedMemo, blob: BlobFile) -> Coded:
+    """``blob``'s gzip representation, deflated off the loop once per blob and memoized."""
+    hit = memo.get(blob.sha256)
+    if hit is not None:
+        return hit
+    loop = asyncio.get_running_loop()
+    data = (
+        blob.data
+        if blob.data is not None
+        else await loop.run_in_executor(None, _read_all, blob.path)
+    )
+    coded = await loop.run_in_executor(None, code, data)
+    memo.put(blob.sha256, coded)
+    return coded
+
+
+async def _serve_coded(
+    request: web.Request, blob: BlobFile, memo: CodedMemo, metrics: Metrics
+) -> web.Response:
+    """The gzip representation of ``blob`` (no Range in the request: see ``coding``)."""
+    coded = await _coded(memo, blob)
+    decision = evaluate(request.method, coded_etag(blob.sha256), request.headers, len(coded.data))
+    headers = cors(dict(decision.headers))
+    headers["Vary"] = "Accept-Encoding"
+    status = decision.status
+    metrics.inc("nerfhub_requests_total", route="assets", status=str(status))
+    if status != 200:
+        return _status_only(status, headers)
+    headers["Content-Encoding"] = "gzip"
+    headers["Content-Type"] = blob.media_type
+    headers["Repr-Digest"] = parse_repr_digest_value(coded.sha256)
+    sent = len(coded.data) if request.method != "HEAD" else 0
+    metrics.inc("nerfhub_response_bytes_total", sent, route="assets")
+    metrics.inc("nerfhub_coded_responses_total", route="assets", coding="gzip")
+    # aiohttp sends the body as is (it codes only where enable_compression() is called)
+    return web.Response(status=200, body=coded.data, headers=headers)
+
+
+async def serve_blob(
+    request: web.Request, blob: BlobFile, metrics: Metrics, memo: CodedMemo | None = None
+) -> web.StreamResponse:
+    """Answer ``request`` for ``blob`` (complete and verified, on local disk): its gzip
+    representation where the blob is JSON and the request accepts gzip without a Range,
+    else the identity bytes (whole, ranges, or a conditional answer)."""
+    vary = memo is not None and codable(blob.media_type, blob.size)
+    if (
+        vary
+        and memo is not None
+        and "Range" not in request.headers
+        and wants_gzip(", ".join(request.headers.getall("Accept-Encoding", [])) or None)
+    ):
+        return await _serve_coded(request, blob, memo, metrics)
     decision = evaluate(request.method, etag_for(blob.sha256), request.headers, blob.size)
     headers = cors(dict(decision.headers))
+    if vary:
+        headers["Vary"] = "Accept-Encoding"
     status = decision.status
     metrics.inc("nerfhub_requests_total", route="assets", status=str(status))
     if status in (304, 412, 416):
-        if status == 416:
-            headers["Content-Type"] = "application/json"
-            body = b'{"error": {"status": 416, "message": "range not satisfiable"}}'
-            return web.Response(status=416, body=body, headers=headers)
-        if status == 412:
-            headers["Content-Type"] = "application/json"
-            body = b'{"error": {"status": 412, "message": "precondition failed"}}'
-            return web.Response(status=412, body=body, headers=headers)
-        return web.Response(status=304, headers=headers)
+        return _status_only(status, headers)
 
     headers["Repr-Digest"] = parse_repr_digest_value(blob.sha256)
     if blob.data is not None:
@@ -145,7 +209,7 @@ _NEEDS_WHOLE = (
 
 
 async def stream_fill(
-    request: web.Request, source: EdgeSource, fill: Fill, metrics: Metrics
+    request: web.Request, source: EdgeSource, fill: Fill, metrics: Metrics, *, coding: bool = True
 ) -> web.StreamResponse:
     """A plain ``GET`` of a blob the edge is still fetching: a 200 whose body follows the
     fill chunk by chunk (issue 5 §5, streaming while an edge fills from its origin). It
@@ -170,6 +234,9 @@ async def stream_fill(
         nonlocal started, sent
         if not started:
             resp.content_type = sniff_media_type(chunk[:8])
+            if coding and codable(resp.content_type, fill.size):
+                # identity while it fills; once kept, this blob also goes out gzip'd
+                resp.headers["Vary"] = "Accept-Encoding"
             await resp.prepare(request)
             started = True
         await resp.write(chunk)
@@ -221,10 +288,11 @@ def _from_memory(
 
 
 async def handle_asset(request: web.Request) -> web.StreamResponse:
-    from nerfhub.server.app import METRICS, SOURCE
+    from nerfhub.server.app import CODED, METRICS, SETTINGS, SOURCE
 
     source: Source = request.app[SOURCE]
     metrics = request.app[METRICS]
+    memo = request.app[CODED] if request.app[SETTINGS].content_coding else None
     sha = request.match_info["sha256"]
     if (
         isinstance(source, EdgeSource)
@@ -233,11 +301,11 @@ async def handle_asset(request: web.Request) -> web.StreamResponse:
     ):
         fill = await source.fill(sha)
         if fill is not None:
-            return await stream_fill(request, source, fill, metrics)
+            return await stream_fill(request, source, fill, metrics, coding=memo is not None)
     for attempt in (1, 2):
         blob = await source.blob(sha)
         try:
-            return await serve_blob(request, blob, metrics)
+            return await serve_blob(request, blob, metrics, memo)
         except FileNotFoundError:  # evicted (edge) or swept (origin) since the lookup
             forget = getattr(source, "forget", None)
             if callable(forget):

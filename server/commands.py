@@ -53,6 +53,7 @@ def settings_from(args: argparse.Namespace) -> Settings:
         client_dir=args.client_dir,
         origin_token=os.environ.get("NERFHUB_ORIGIN_TOKEN") or None,
         access_log=not args.no_access_log,
+        content_coding=not getattr(args, "no_content_coding", False),
     ).validate()
 
 
@@ -132,3 +133,9 @@ def add_serve_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[t
         help="the viewer's files (default: the checkout's client/)",
     )
     serve.add_argument("--no-access-log", action="store_true")
+    serve.add_argument(
+        "--no-content-coding",
+        action="store_true",
+        help="send JSON blobs (MLPs) as stored, never gzip'd (e.g. behind a CDN that "
+        "compresses itself; docs/serving.md)",
+    )

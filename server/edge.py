@@ -541,8 +541,11 @@ class EdgeSource:
             self.counts["origin_fetches"] += 1
             self.metrics.inc("nerfhub_origin_fetches_total")
             try:
+                # identity: the blob's own bytes, hashed and counted against its size
+                # (a gzip'd JSON blob would come back decoded and longer than its length)
                 async with self.session.get(
-                    f"{self.origin}/assets/{fill.sha256}", headers=self._headers()
+                    f"{self.origin}/assets/{fill.sha256}",
+                    headers={**self._headers(), "Accept-Encoding": "identity"},
                 ) as r:
                     if r.status == 404:
                         self._remember_missing(fill.sha256)

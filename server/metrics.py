@@ -51,6 +51,7 @@ class Metrics:
 HELP = {
     "nerfhub_requests_total": "HTTP requests by route and status",
     "nerfhub_response_bytes_total": "body bytes sent by route",
+    "nerfhub_coded_responses_total": "blob responses sent content-coded, by coding",
     "nerfhub_negotiations_total": "negotiation decisions by chosen width and rule",
     "nerfhub_cache_hits_total": "edge blob cache hits",
     "nerfhub_cache_misses_total": "edge blob cache misses",

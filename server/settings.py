@@ -52,6 +52,8 @@ class Settings:
     #: LUT reports accepted per client address per minute
     lut_reports_per_minute: int = 6
     access_log: bool = True
+    #: JSON blobs (MLPs) gzip'd for clients that accept it (``server/coding.py``)
+    content_coding: bool = True
 
     def validate(self) -> Settings:
         if (self.store is None) == (self.origin is None):

@@ -188,6 +188,8 @@ def test_quick_mode_runs_end_to_end(viewer_store: Path, tmp_path: Path) -> None:
     for ld in scene["loads"]:
         assert ld["latency_ms"] > 0
         assert ld["bytes"] > 0
+        # Chromium asks for gzip; the MLP's JSON comes back coded, the binary blobs not
+        assert 0 < ld["wire_bytes"] < ld["bytes"], ld
         assert ld["network_ms"] is not None
         assert ld["network_ms"] > 0
         assert set(ld["parts"]) == {"manifest_ms", "download_ms", "decode_ms", "render_ms"}

@@ -4,7 +4,10 @@ RFC 9110 table), the LUT endpoint, admin auth, health and metrics, bad input."""
 from __future__ import annotations
 
 import asyncio
+import base64
 import email
+import gzip
+import hashlib
 import json
 from dataclasses import replace
 from pathlib import Path
@@ -133,6 +136,124 @@ async def test_assets_follow_rfc9110(blob_client: Any, case: Case) -> None:
     else:
         ((a, b),) = case.ranges
         assert body == case.blob[a : b + 1]
+
+
+# -- content coding (server/coding.py) -------------------------------------------------------
+async def _mlp(client: Any) -> dict[str, Any]:
+    m = await (await client.get("/scenes/demo")).json()
+    return dict(m["assets"]["mlp"])
+
+
+def _digest(data: bytes) -> str:
+    return "sha-256=:" + base64.b64encode(hashlib.sha256(data).digest()).decode() + ":"
+
+
+async def test_json_blobs_go_out_gzipd_to_clients_that_accept_it(blob_client: Any) -> None:
+    a = await _mlp(blob_client)
+    plain = await blob_client.get(a["url"], headers={"Accept-Encoding": "identity"})
+    content = await plain.read()
+    assert hashlib.sha256(content).hexdigest() == a["sha256"]
+    assert plain.headers["Vary"] == "Accept-Encoding"  # identity too: caches must tell
+    assert "Content-Encoding" not in plain.headers
+    assert plain.headers["ETag"] == f'"{a["sha256"]}"'
+    resp = await blob_client.get(
+        a["url"], headers={"Accept-Encoding": "gzip, deflate, br"}, auto_decompress=False
+    )
+    assert resp.status == 200
+    coded = await resp.read()
+    assert resp.headers["Content-Encoding"] == "gzip"
+    assert resp.headers["Vary"] == "Accept-Encoding"
+    assert resp.headers["Content-Type"] == "application/json"
+    assert int(resp.headers["Content-Length"]) == len(coded) < len(content)
+    assert gzip.decompress(coded) == content
+    # its own strong validator and the digest of the coded bytes (RFC 9110 §8.8.3, 9530)
+    assert resp.headers["ETag"] == f'"{a["sha256"]}.gz"'
+    assert resp.headers["Repr-Digest"] == _digest(coded)
+    assert resp.headers["Cache-Control"] == plain.headers["Cache-Control"]
+    assert resp.headers["Access-Control-Allow-Origin"] == "*"
+    # the same bytes every time (and on every server: no timestamp in the header)
+    again = await blob_client.get(
+        a["url"], headers={"Accept-Encoding": "gzip"}, auto_decompress=False
+    )
+    assert await again.read() == coded
+    head = await blob_client.head(a["url"], headers={"Accept-Encoding": "gzip"})
+    for key in ("ETag", "Content-Length", "Content-Encoding", "Repr-Digest", "Vary"):
+        assert head.headers[key] == resp.headers[key]
+    metrics = await (await blob_client.get("/metrics")).text()
+    assert 'nerfhub_coded_responses_total{coding="gzip",route="assets"} 3' in metrics
+
+
+async def test_coded_blobs_revalidate_by_their_own_etag(client: Any) -> None:
+    a = await _mlp(client)
+    gz = {"Accept-Encoding": "gzip"}
+    ok = await client.get(a["url"], headers={**gz, "If-None-Match": f'"{a["sha256"]}.gz"'})
+    assert ok.status == 304
+    assert ok.headers["ETag"] == f'"{a["sha256"]}.gz"'
+    assert ok.headers["Vary"] == "Accept-Encoding"
+    # the identity validator names the other representation: the gzip one is sent in full
+    other = await client.get(a["url"], headers={**gz, "If-None-Match": f'"{a["sha256"]}"'})
+    assert other.status == 200
+    assert other.headers["Content-Encoding"] == "gzip"
+    # and an identity request revalidates with the identity tag
+    plain = await client.get(
+        a["url"], headers={"Accept-Encoding": "identity", "If-None-Match": f'"{a["sha256"]}"'}
+    )
+    assert plain.status == 304
+    assert plain.headers["Vary"] == "Accept-Encoding"
+    bad = await client.get(a["url"], headers={**gz, "If-Match": f'"{a["sha256"]}"'})
+    assert bad.status == 412
+
+
+@pytest.mark.parametrize(
+    "headers",
+    [
+        {},  # no Accept-Encoding: identity
+        {"Accept-Encoding": "gzip;q=0"},
+        {"Accept-Encoding": "gzip;q=0.2"},  # identity preferred
+        {"Accept-Encoding": "gzip;q=7"},  # malformed: ignored
+        {"Accept-Encoding": "deflate, br"},
+    ],
+    ids=["absent", "q0", "identity-preferred", "malformed", "other-codings"],
+)
+async def test_identity_where_gzip_is_not_wanted(client: Any, headers: dict[str, str]) -> None:
+    a = await _mlp(client)
+    resp = await client.get(a["url"], headers=headers, skip_auto_headers=["Accept-Encoding"])
+    assert resp.status == 200
+    assert "Content-Encoding" not in resp.headers
+    assert len(await resp.read()) == a["size"] == int(resp.headers["Content-Length"])
+    assert resp.headers["Vary"] == "Accept-Encoding"
+
+
+async def test_ranges_of_a_json_blob_are_identity_bytes(client: Any) -> None:
+    a = await _mlp(client)
+    plain = await (await client.get(a["url"], headers={"Accept-Encoding": "identity"})).read()
+    gz = {"Accept-Encoding": "gzip"}
+    part = await client.get(a["url"], headers={**gz, "Range": "bytes=10-29"})
+    assert part.status == 206
+    assert "Content-Encoding" not in part.headers
+    assert part.headers["Content-Range"] == f"bytes 10-29/{a['size']}"
+    assert await part.read() == plain[10:30]
+    assert part.headers["Vary"] == "Accept-Encoding"
+
+
+async def test_content_coding_can_be_switched_off(aiohttp_client: Any, settings: Settings) -> None:
+    client = await aiohttp_client(create_app(replace(settings, content_coding=False)))
+    a = await _mlp(client)
+    resp = await client.get(a["url"], headers={"Accept-Encoding": "gzip"}, auto_decompress=False)
+    assert "Content-Encoding" not in resp.headers
+    assert "Vary" not in resp.headers
+    assert len(await resp.read()) == a["size"]
+
+
+async def test_binary_blobs_are_never_coded(client: Any) -> None:
+    m = await (await client.get("/scenes/demo")).json()
+    for role in ("geometry", "feat0", "feat1"):
+        resp = await client.get(
+            m["assets"][role]["url"], headers={"Accept-Encoding": "gzip"}, auto_decompress=False
+        )
+        assert "Content-Encoding" not in resp.headers, role
+        assert "Vary" not in resp.headers, role
+        assert len(await resp.read()) == m["assets"][role]["size"]
 
 
 async def test_other_methods_on_assets_are_405(client: Any) -> None:

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import asyncio
 import dataclasses
+import gzip
 import hashlib
 import json
 import os
@@ -244,6 +245,36 @@ async def test_concurrent_misses_make_one_origin_fetch(edge: Any, origin: Any, s
     assert stats["origin_fetches"] == 1
     assert stats["coalesced"] >= 1
     assert not list((Path(source_of(edge).root) / "partial").iterdir())
+
+
+async def test_json_blobs_fill_as_identity_and_go_out_gzipd(
+    edge: Any, origin: Any, store: Path
+) -> None:
+    data = json.dumps({"0_bias": [i / 7 for i in range(4000)]}).encode()
+    sha = BlobStore(store).put(data)
+    gz = {"Accept-Encoding": "gzip"}
+    # the first request streams the fill: identity (the coded bytes need the whole blob)
+    first = await edge.get(f"/assets/{sha}", headers=gz, auto_decompress=False)
+    assert await first.read() == data
+    assert "Content-Encoding" not in first.headers
+    assert first.headers["Vary"] == "Accept-Encoding"
+    await kept(edge, sha)
+    # the edge asked its origin for identity bytes and kept exactly the blob
+    assert fetches(origin, sha) == 1
+    assert (await kept(edge, sha)).read_bytes() == data
+    coded = await edge.get(f"/assets/{sha}", headers=gz, auto_decompress=False)
+    body = await coded.read()
+    assert coded.headers["Content-Encoding"] == "gzip"
+    assert coded.headers["ETag"] == f'"{sha}.gz"'
+    assert gzip.decompress(body) == data
+    assert fetches(origin, sha) == 1  # served from the cache
+    # the same representation the origin sends: same bytes, validator and digest
+    async with aiohttp.ClientSession() as direct:
+        url = origin.make_url(f"/assets/{sha}")
+        async with direct.get(url, headers=gz, auto_decompress=False) as r:
+            assert await r.read() == body
+            assert r.headers["ETag"] == coded.headers["ETag"]
+            assert r.headers["Repr-Digest"] == coded.headers["Repr-Digest"]
 
 
 async def test_tampered_cached_blob_is_detected_and_refetched(
