@@ -22,16 +22,17 @@ records:
 A load's numbers depend only on the variant fetched and the network, so for every
 (network, repetition) each *distinct* variant the contexts negotiate is loaded once,
 negotiated (the first context that picks it, checked against the manifest), and the
-baseline once, pinned (``variant=baseline``); every context then reports the loads of its
-variant. Contexts: the paper's default (0 dB, 30 fps) on every network; fps targets
-15/30/45/60 (Fig. 17) and tolerances 0/0.5/1/2 dB (Fig. 18) on the headline network
-(``paper-equivalent`` when it is asked, else the first). The 5 s fps window runs on that
-network's loads of variants a measured class negotiated and of the baseline; a simulated
-class's fps is its LUT's, so loads only simulated classes chose end at the first frame. A
-row on another network reports the fps of the same variant (negotiated, or the pinned
-baseline) on the sweep network, and says so (``fps_network``): the window starts at the
-first frame, after the last byte has arrived, so the network does not enter it, and the
-other networks' loads end at the first frame too.
+baseline once, pinned (``variant=baseline``), first on odd repetitions and last on even
+ones; every context then reports the loads of its variant. Contexts: the paper's default
+(0 dB, 30 fps) on every network; fps targets 15/30/45/60 (Fig. 17) and tolerances
+0/0.5/1/2 dB (Fig. 18) on the headline network (``paper-equivalent`` when it is asked,
+else the first). The 5 s fps window runs on that network's loads of variants a measured
+class negotiated and of the baseline; a simulated class's fps is its LUT's, so loads only
+simulated classes chose end at the first frame. A row on another network reports the fps
+of the same variant (negotiated, or the pinned baseline) on the sweep network, and says so
+(``fps_network``): the window starts at the first frame, after the last byte has arrived,
+so the network does not enter it, and the other networks' loads end at the first frame
+too.
 
 Device classes: ``this-browser`` (this machine's Chromium, measured end to end; outside
 ``--quick`` the viewer's own smoothness benchmark runs first, at the view's resolution, so
@@ -599,6 +600,10 @@ def run_scene(
                         f"&device={dev.id}&{view_q}",
                     )
             jobs = [*todo.items(), ("baseline", f"scene={run.name}&{view_q}&variant=baseline")]
+            if rep % 2:
+                # odd repetitions load the baseline first: neither side always follows the
+                # other (a load starts while the last one's browser process winds down)
+                jobs = [jobs[-1], *jobs[:-1]]
             for vid, query in jobs:
                 t = time.monotonic()
                 # the fps window starts at the first frame, after the last byte: the network
@@ -962,7 +967,8 @@ def report_md(doc: dict[str, Any]) -> str:
         f" is its LUT's, so loads only simulated classes chose skip the 5 s){fps_reuse}. Each "
         "distinct variant is loaded once per (network, repetition) and shared by the contexts"
         " that negotiate it; the fps and tolerance sweeps run on the headline network; the "
-        "baseline is pinned (`variant=baseline`). Medians with [min–max] over the "
+        "baseline is pinned (`variant=baseline`) and loaded last on even repetitions, first "
+        "on odd ones. Medians with [min–max] over the "
         "repetitions. A simulated device's render time and fps come from its LUT, whose rates"
         " are at the canvas its file names (the paper's 800×800 / 1008×756), while this "
         "browser renders the dataset view at the store's resolution. The viewer's own code "
