@@ -107,6 +107,13 @@ PAPER_EQUIVALENT_RTT_MS = 10.0
 MEASURED_DEVICE = "this-browser"
 FPS_WINDOW_MS = 5000.0
 LOAD_TIMEOUT_MS = 180_000
+#: how often (ms) the harness asks a page whether its first frame is in. Not Playwright's
+#: default (``"raf"``: on every animation frame), which keeps the page's compositor drawing
+#: a frame each vsync for as long as the load lasts: a 30-200 ms swap apiece in this
+#: machine's software GPU (SwiftShader), CPU taken from the decoder the load is timing
+#: (traced 2026-12-20, ``client/dev/trace_load.py``). The viewer stamps its own first-frame
+#: time, so the interval only delays when the harness reads it.
+POLL_MS = 50
 LUT_REPORTS_PER_MINUTE = 6
 REPO = Path(__file__).resolve().parent.parent
 DEFAULT_DEVICES_DIR = REPO / "benchmarks" / "devices"
@@ -346,6 +353,7 @@ def browser_load(
             "window.__nh && window.__nh.some(e => e.name === 'nerfhub:first-frame' || "
             "e.name === 'nerfhub:error')",
             timeout=LOAD_TIMEOUT_MS,
+            polling=POLL_MS,
         )
         events = page.evaluate("window.__nh")
         failed = [e["detail"] for e in events if e["name"] == "nerfhub:error"]
@@ -508,6 +516,7 @@ def benchmark_here(browser: Any, base: str, run: SceneRun, log: Any) -> dict[str
             "window.__nh && window.__nh.some(e => e.name === 'nerfhub:benchmark' || "
             "e.name === 'nerfhub:error')",
             timeout=LOAD_TIMEOUT_MS * 2,
+            polling=POLL_MS,  # the benchmark's frames are timed too
         )
         events = page.evaluate("window.__nh")
     finally:

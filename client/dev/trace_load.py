@@ -82,6 +82,7 @@ def main() -> int:
             "window.__nh && window.__nh.some(e => e.name === 'nerfhub:first-frame' || "
             "e.name === 'nerfhub:error')",
             timeout=e2e.LOAD_TIMEOUT_MS,
+            polling=e2e.POLL_MS,  # not on every animation frame: e2e.POLL_MS says why
         )
         browser.stop_tracing()
         recorded = page.evaluate("window.__nh")
