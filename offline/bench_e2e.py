@@ -132,6 +132,22 @@ RESOURCE_TIMING = """
   transferSize: e.transferSize, encodedBodySize: e.encodedBodySize,
 }))
 """
+#: a load without an fps window reports back from its first frame's own task: the frame is
+#: finished and still on the canvas, and ``capture()`` reads it before the viewer's post-load
+#: stretch of continuous frames begins; a page ``evaluate`` would wait for a gap between
+#: those frames (~220 ms each for lego's w48 in SwiftShader here), twice, ~0.4 s a load
+FIRST_FRAME_REPORT = f"""
+window.addEventListener('nerfhub:first-frame', () => {{
+  window.nerfhub.capture().then((shot) => window.__nhReport({{
+    events: window.__nh,
+    timing: ({RESOURCE_TIMING.strip()})(),
+    manifest: window.nerfhub.manifest,
+    shot,
+  }}), (e) => window.__nhReport({{events: window.__nh, error: String(e)}}));
+}}, {{once: true}});
+window.addEventListener('nerfhub:error', () => window.__nhReport({{events: window.__nh}}),
+  {{once: true}});
+"""
 #: what a load reads back once its first frame (and fps window) is over
 AFTER_LOAD = f"""
 async () => ({{
@@ -347,15 +363,30 @@ def browser_load(
         page.on("pageerror", lambda e: errors.append(str(e)))
         if network is not None:
             throttle(context, page, network)
-        page.add_init_script(RECORD_EVENTS)
+        reported: list[dict[str, Any]] = []
+        if fps_window:
+            page.add_init_script(RECORD_EVENTS)
+        else:
+            page.expose_function("__nhReport", lambda report: reported.append(report))
+            page.add_init_script(RECORD_EVENTS + FIRST_FRAME_REPORT)
         page.goto(f"{base}/?{query}", wait_until="commit", timeout=LOAD_TIMEOUT_MS)
-        page.wait_for_function(
-            "window.__nh && window.__nh.some(e => e.name === 'nerfhub:first-frame' || "
-            "e.name === 'nerfhub:error')",
-            timeout=LOAD_TIMEOUT_MS,
-            polling=POLL_MS,
-        )
-        events = page.evaluate("window.__nh")
+        if fps_window:
+            page.wait_for_function(
+                "window.__nh && window.__nh.some(e => e.name === 'nerfhub:first-frame' || "
+                "e.name === 'nerfhub:error')",
+                timeout=LOAD_TIMEOUT_MS,
+                polling=POLL_MS,
+            )
+            events = page.evaluate("window.__nh")
+        else:
+            deadline = time.monotonic() + LOAD_TIMEOUT_MS / 1000
+            while not reported:  # the driver's timer: nothing runs in the page meanwhile
+                if time.monotonic() > deadline:
+                    raise InputError(f"/?{query}: no first frame in {LOAD_TIMEOUT_MS // 1000} s")
+                page.wait_for_timeout(POLL_MS)
+            events = reported[0]["events"]
+            if "error" in reported[0]:
+                raise InputError(f"/?{query}: capture failed: {reported[0]['error']}")
         failed = [e["detail"] for e in events if e["name"] == "nerfhub:error"]
         if failed:
             raise InputError(f"the viewer failed on /?{query}: {failed[0]}")
@@ -375,7 +406,7 @@ def browser_load(
         # one round trip: the page renders continuously after its first frame (up to
         # 250 ms a frame on lego in SwiftShader), and each evaluate waits for a gap
         # between frames (four calls were ~1.1 s of a lego load, 2026-12-17)
-        after = page.evaluate(AFTER_LOAD)
+        after = page.evaluate(AFTER_LOAD) if fps_window else reported[0]
         timing, manifest, shot = after["timing"], after["manifest"], after["shot"]
         fps_values = [
             float(e["detail"]["fps"])

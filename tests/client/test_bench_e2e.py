@@ -299,3 +299,28 @@ def test_the_scene_crosses_the_throttled_network(browser: Any, server: str) -> N
     assert slow["network_ms"] >= 0.9 * transfer_ms, (slow["network_ms"], transfer_ms)
     assert fast["network_ms"] < 0.5 * slow["network_ms"], (fast["network_ms"], slow["network_ms"])
     assert not slow["console_errors"]
+
+
+@pytest.mark.browser
+def test_a_load_reports_its_first_frame_or_the_viewers_error(browser: Any, server: str) -> None:
+    """Without an fps window a load reports back from its first frame's own task (frame,
+    manifest, timings), the same frame a load with the window captures at its end; a viewer
+    error fails the load with the viewer's message, either way."""
+    from nerfhub.errors import InputError
+    from nerfhub.offline.bench_e2e import browser_load
+
+    query = "scene=small&view=test:0&bench=off&variant=baseline"
+    quick = browser_load(browser, server, query, None, fps_window=False)
+    full = browser_load(browser, server, query, None, fps_window=True)
+    assert quick["variant"] == full["variant"] == "baseline"
+    assert quick["frame"].shape == full["frame"].shape
+    assert (quick["frame"] == full["frame"]).all()  # the software GPU draws the same pixels
+    assert quick["network_ms"] > 0
+    assert quick["wire_bytes"] > 0
+    assert quick["fps"] is None
+    assert full["fps"] is not None
+    for fps_window in (False, True):
+        with pytest.raises(InputError, match="no scene 'nope'"):
+            browser_load(
+                browser, server, "scene=nope&view=test:0&bench=off", None, fps_window=fps_window
+            )
