@@ -642,7 +642,7 @@ def run_scene(
             jobs = [*todo.items(), ("baseline", f"scene={run.name}&{view_q}&variant=baseline")]
             if rep % 2:
                 # odd repetitions load the baseline first: neither side always follows the
-                # other (a load starts while the last one's browser process winds down)
+                # other (no effect of the load before was measured, 2026-12-20; cheap insurance)
                 jobs = [jobs[-1], *jobs[:-1]]
             for vid, query in jobs:
                 t = time.monotonic()

@@ -141,8 +141,8 @@ async def serve_blob(
     else the identity bytes (whole, ranges, or a conditional answer)."""
     vary = memo is not None and codable(blob.media_type, blob.size)
     if (
-        vary
-        and memo is not None
+        memo is not None
+        and vary
         and "Range" not in request.headers
         and wants_gzip(", ".join(request.headers.getall("Accept-Encoding", [])) or None)
     ):
