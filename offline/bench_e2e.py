@@ -167,6 +167,11 @@ class Context:
     groups: tuple[str, ...]
 
 
+#: the context groups whose points report a measured class's fps: the headline's default
+#: (Fig. 15) and the fps sweep (Fig. 17)
+FPS_GROUPS = ("default", "fps")
+
+
 def contexts(quick: bool) -> list[Context]:
     """The paper's default, the fps sweep (Fig. 17) and the tolerance sweep (Fig. 18)."""
     out = [Context("default", 0.0, 30.0, ("default", "fps", "tol"))]
@@ -491,13 +496,18 @@ class SceneRun:
 
     def measured_fps_needed(self, variant: str) -> bool:
         """Whether a load of ``variant`` on the sweep network needs its 5 s fps window: a
-        measured device class negotiated it (or it is the baseline); simulated classes take
-        fps from their LUT. Loads on the other networks never need it (``points`` reuses the
+        measured device class negotiated it in a context whose fps is reported (or it is the
+        baseline); simulated classes take fps from their LUT. The tolerance sweep reports
+        none (Fig. 18 is latency, quality and size: the paper notes that the tolerance does
+        not change the rendering speed), so a variant only it chose loads without the window
+        (~5 s a load). Loads on the other networks never need it (``points`` reuses the
         sweep network's fps)."""
         if variant == "baseline":
             return True
         return any(
-            not dev.simulated and self.negotiation[f"{dev.id}/{ctx.name}"]["variant"] == variant
+            not dev.simulated
+            and any(g in FPS_GROUPS for g in ctx.groups)
+            and self.negotiation[f"{dev.id}/{ctx.name}"]["variant"] == variant
             for dev in self.devices
             for ctx in self.contexts
         )
@@ -1003,8 +1013,10 @@ def report_md(doc: dict[str, Any]) -> str:
         " the captured frame against the highest-quality variant's frame in the same browser "
         "(`ref`) and against the dataset image where the dataset is present (`gt`). fps = "
         f"mean of `nerfhub:fps` over 5 s after the first frame, measured on {fps_where} of a "
-        "variant this browser's class negotiated and of the baseline (a simulated class's fps"
-        f" is its LUT's, so loads only simulated classes chose skip the 5 s){fps_reuse}. Each "
+        "variant this browser's class negotiated in the default context or the fps sweep and "
+        "of the baseline (a simulated class's fps is its LUT's, and the tolerance sweep "
+        "reports no fps, so loads only simulated classes or the tolerance sweep chose skip "
+        f"the 5 s){fps_reuse}. Each "
         "distinct variant is loaded once per (network, repetition) and shared by the contexts"
         " that negotiate it; the fps and tolerance sweeps run on the headline network; the "
         "baseline is pinned (`variant=baseline`) and loaded last on even repetitions, first "

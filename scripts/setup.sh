@@ -40,7 +40,10 @@ if [ "$(cat "$py_stamp" 2>/dev/null)" != "$py_hash" ]; then
   echo "==> installing Python dependencies from $lock"
   .venv/bin/python -m pip install --quiet --upgrade pip
   .venv/bin/python -m pip install --quiet -r "$lock"
-  .venv/bin/python -m pip install --quiet --no-deps --no-build-isolation -e . \
+  # without isolation first (no index needed); a venv whose setuptools cannot build an
+  # editable wheel (no `wheel`) says so at length: that attempt stays quiet and the isolated
+  # build, which fetches its own setuptools and wheel, reports any real failure
+  .venv/bin/python -m pip install --quiet --no-deps --no-build-isolation -e . >/dev/null 2>&1 \
     || .venv/bin/python -m pip install --quiet --no-deps -e .
   echo "$py_hash" > "$py_stamp"
 fi

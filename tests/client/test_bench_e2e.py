@@ -14,6 +14,7 @@ from typing import Any
 import pytest
 
 from nerfhub.offline.bench_e2e import (
+    FPS_GROUPS,
     MEASURED_DEVICE,
     Device,
     SceneRun,
@@ -149,6 +150,23 @@ def test_points_reuse_the_sweep_networks_fps() -> None:
     assert [t["measured"] for t in fps_checks] == ["13.0 (baseline 21.0)", "40.0 (baseline 40.0)"]
 
 
+def test_the_fps_window_runs_for_the_contexts_that_report_fps() -> None:
+    run = _run()
+    dev = run.devices[0]
+    # the measured class: w64 by default, w48 at 2 dB; the simulated class w16 everywhere
+    run.negotiation[f"{dev.id}/tol-2"] = {"variant": "w48", "width": 48, "rule": "r"}
+    assert run.measured_fps_needed("baseline")
+    assert run.measured_fps_needed("w64")  # the default context (Fig. 15, the headline)
+    assert not run.measured_fps_needed("w48")  # the tolerance sweep only (Fig. 18: no fps)
+    assert not run.measured_fps_needed("w16")  # a simulated class's fps is its LUT's
+    # a variant the tolerance sweep shares with a context that reports fps keeps its window
+    run.negotiation[f"{dev.id}/tol-2"] = {"variant": "w64", "width": 64, "rule": "r"}
+    assert run.measured_fps_needed("w64")
+    full = {c.name: c.groups for c in contexts(quick=False)}
+    no_fps = {n for n, groups in full.items() if not set(groups) & set(FPS_GROUPS)}
+    assert no_fps == {"tol-0.5", "tol-1", "tol-2"}
+
+
 def test_report_says_where_fps_is_measured() -> None:
     md = report_md(_doc(_run()))
     assert "measured on the `paper-equivalent` network's loads" in md
@@ -199,6 +217,7 @@ def test_quick_mode_runs_end_to_end(viewer_store: Path, tmp_path: Path) -> None:
             or any(
                 k.startswith("this-browser/") and n["variant"] == ld["variant"]
                 for k, n in scene["negotiation"].items()
+                if k != "this-browser/tol-2"  # the tolerance sweep reports no fps
             )
         )
         # the 5 s fps window runs where this browser's class needs it, on the sweep network;
