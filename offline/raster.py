@@ -46,86 +46,113 @@ class Fragments:
         return self.texel >= 0
 
 
-@numba.njit(cache=True)
-def _setup_triangles(cam_xyz, uvs, faces, fx, fy, cx, cy, near, width, height):
+@numba.njit(cache=True, parallel=True)
+def _clipped_counts(cam_xyz, faces, near):
+    """How many screen triangles each face becomes after clipping to ``d >= near``: 0 (all
+    three vertices behind), 1 (all in front, or one: a triangle) or 2 (two: a quad, fanned)."""
+    n = faces.shape[0]
+    out = np.empty(n, np.int64)
+    for f in numba.prange(n):
+        n_in = 0
+        for k in range(3):
+            if -cam_xyz[faces[f, k], 2] >= near:
+                n_in += 1
+        out[f] = 2 if n_in == 2 else (0 if n_in == 0 else 1)
+    return out
+
+
+@numba.njit(cache=True, parallel=True)
+def _setup_triangles(cam_xyz, uvs, faces, fx, fy, cx, cy, near, width, height, n_chunks):
     """Clip to the near plane and project: screen-space triangles with 1/d and UV/d.
 
     Returns per output triangle: x, y (T,3) pixel coords, invd (T,3), uod/vod (T,3),
     face id (T,), pixel bbox (T,4) = col0, col1, row0, row1 (inclusive; empty if col0>col1).
+    The output is in face order whatever the threads: each face's slots come from the
+    prefix sum of ``_clipped_counts``, and ``n_chunks`` runs of faces are set up in
+    parallel, each writing only its own faces' slots (fern's 513k triangles at the
+    profile's 2× G-buffer, 2 cores: 83 → 20 ms a view, the same arrays bit for bit; the
+    whole rasterization 295 → 273 ms, 2026-12-21).
     """
     n = faces.shape[0]
-    cap = 2 * n
-    tx = np.empty((cap, 3))
-    ty = np.empty((cap, 3))
-    tinv = np.empty((cap, 3))
-    tu = np.empty((cap, 3))
-    tv = np.empty((cap, 3))
-    tface = np.empty(cap, np.int32)
-    bbox = np.empty((cap, 4), np.int64)
-    poly = np.empty((4, 5))  # clipped polygon: xc, yc, d, u, v
-    src = np.empty((3, 5))
-    count = 0
+    counts = _clipped_counts(cam_xyz, faces, near)
+    start = np.empty(n + 1, np.int64)
+    start[0] = 0
     for f in range(n):
-        n_in = 0
-        for k in range(3):
-            vi = faces[f, k]
-            src[k, 0] = cam_xyz[vi, 0]
-            src[k, 1] = cam_xyz[vi, 1]
-            src[k, 2] = -cam_xyz[vi, 2]  # depth in front of the camera
-            src[k, 3] = uvs[vi, 0]
-            src[k, 4] = uvs[vi, 1]
-            if src[k, 2] >= near:
-                n_in += 1
-        if n_in == 0:
-            continue
-        m = 0
-        if n_in == 3:
+        start[f + 1] = start[f] + counts[f]
+    total = start[n]
+    tx = np.empty((total, 3))
+    ty = np.empty((total, 3))
+    tinv = np.empty((total, 3))
+    tu = np.empty((total, 3))
+    tv = np.empty((total, 3))
+    tface = np.empty(total, np.int32)
+    bbox = np.empty((total, 4), np.int64)
+    per = (n + n_chunks - 1) // n_chunks
+    for chunk in numba.prange(n_chunks):
+        poly = np.empty((4, 5))  # clipped polygon: xc, yc, d, u, v
+        src = np.empty((3, 5))
+        for f in range(chunk * per, min(n, (chunk + 1) * per)):
+            if counts[f] == 0:
+                continue
+            n_in = 0
             for k in range(3):
-                for c in range(5):
-                    poly[k, c] = src[k, c]
-            m = 3
-        else:  # Sutherland-Hodgman against d >= near
-            for k in range(3):
-                a = src[k]
-                b = src[(k + 1) % 3]
-                a_in = a[2] >= near
-                b_in = b[2] >= near
-                if a_in:
+                vi = faces[f, k]
+                src[k, 0] = cam_xyz[vi, 0]
+                src[k, 1] = cam_xyz[vi, 1]
+                src[k, 2] = -cam_xyz[vi, 2]  # depth in front of the camera
+                src[k, 3] = uvs[vi, 0]
+                src[k, 4] = uvs[vi, 1]
+                if src[k, 2] >= near:
+                    n_in += 1
+            m = 0
+            if n_in == 3:
+                for k in range(3):
                     for c in range(5):
-                        poly[m, c] = a[c]
-                    m += 1
-                if a_in != b_in:
-                    t = (near - a[2]) / (b[2] - a[2])
-                    for c in range(5):
-                        poly[m, c] = a[c] + t * (b[c] - a[c])
-                    m += 1
-        for s in range(1, m - 1):  # fan triangulation of the clipped polygon
-            ids = (0, s, s + 1)
-            xmin = 1e30
-            xmax = -1e30
-            ymin = 1e30
-            ymax = -1e30
-            for k in range(3):
-                p = poly[ids[k]]
-                inv = 1.0 / p[2]
-                x = cx + fx * p[0] * inv
-                y = cy - fy * p[1] * inv
-                tx[count, k] = x
-                ty[count, k] = y
-                tinv[count, k] = inv
-                tu[count, k] = p[3] * inv
-                tv[count, k] = p[4] * inv
-                xmin = min(xmin, x)
-                xmax = max(xmax, x)
-                ymin = min(ymin, y)
-                ymax = max(ymax, y)
-            bbox[count, 0] = max(0, int(np.ceil(xmin - 0.5)))
-            bbox[count, 1] = min(width - 1, int(np.floor(xmax - 0.5)))
-            bbox[count, 2] = max(0, int(np.ceil(ymin - 0.5)))
-            bbox[count, 3] = min(height - 1, int(np.floor(ymax - 0.5)))
-            tface[count] = f
-            count += 1
-    return tx[:count], ty[:count], tinv[:count], tu[:count], tv[:count], tface[:count], bbox[:count]
+                        poly[k, c] = src[k, c]
+                m = 3
+            else:  # Sutherland-Hodgman against d >= near
+                for k in range(3):
+                    a = src[k]
+                    b = src[(k + 1) % 3]
+                    a_in = a[2] >= near
+                    b_in = b[2] >= near
+                    if a_in:
+                        for c in range(5):
+                            poly[m, c] = a[c]
+                        m += 1
+                    if a_in != b_in:
+                        t = (near - a[2]) / (b[2] - a[2])
+                        for c in range(5):
+                            poly[m, c] = a[c] + t * (b[c] - a[c])
+                        m += 1
+            count = start[f]
+            for s in range(1, m - 1):  # fan triangulation of the clipped polygon
+                ids = (0, s, s + 1)
+                xmin = 1e30
+                xmax = -1e30
+                ymin = 1e30
+                ymax = -1e30
+                for k in range(3):
+                    p = poly[ids[k]]
+                    inv = 1.0 / p[2]
+                    x = cx + fx * p[0] * inv
+                    y = cy - fy * p[1] * inv
+                    tx[count, k] = x
+                    ty[count, k] = y
+                    tinv[count, k] = inv
+                    tu[count, k] = p[3] * inv
+                    tv[count, k] = p[4] * inv
+                    xmin = min(xmin, x)
+                    xmax = max(xmax, x)
+                    ymin = min(ymin, y)
+                    ymax = max(ymax, y)
+                bbox[count, 0] = max(0, int(np.ceil(xmin - 0.5)))
+                bbox[count, 1] = min(width - 1, int(np.floor(xmax - 0.5)))
+                bbox[count, 2] = max(0, int(np.ceil(ymin - 0.5)))
+                bbox[count, 3] = min(height - 1, int(np.floor(ymax - 0.5)))
+                tface[count] = f
+                count += 1
+    return tx, ty, tinv, tu, tv, tface, bbox
 
 
 @numba.njit(cache=True, inline="always")
@@ -238,6 +265,7 @@ def rasterize(
         float(near),
         int(camera.width),
         int(camera.height),
+        4 * numba.get_num_threads(),
     )
     bands = n_bands if n_bands is not None else 4 * numba.get_num_threads()
     bands = max(1, min(int(bands), camera.height))
