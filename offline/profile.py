@@ -14,7 +14,8 @@ from __future__ import annotations
 
 import multiprocessing
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -56,6 +57,22 @@ MAX_VARIANTS = 60
 #: in-process against 591 s with 2 workers, the built-in scene (20 generations) 123 s
 #: against 161 s; the CI-sized test scene built in 43.0 / 50.1 s against 52.0 / 63.3 s
 IN_PROCESS_UP_TO_CPUS = 2
+
+
+@contextmanager
+def one_blas_thread() -> Iterator[None]:
+    """Profiling's arithmetic on one BLAS thread, in this process and in every worker.
+
+    OpenBLAS's float32 matrix products (the MLP of every quality score and reference
+    render) round differently with the thread count on some CPUs (an AMD EPYC VM,
+    2026-12-20: PSNRs 1e-9 dB apart), and Dask's workers run on one thread while this
+    process has every core: a profile must not depend on where its jobs ran (resumed,
+    re-run on a lost worker, in-process or on a cluster). One thread costs ~8 % of a
+    score's time (8 fern scores: 1.94 → 2.13 s)."""
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(limits=1, user_api="blas"):
+        yield
 
 
 def auto_workers(n_widths: int, cpus: int | None = None) -> int:
@@ -218,7 +235,8 @@ def _worker_job(spec: _Spec, task: tuple[Any, ...], topic: str) -> Any:
         ctx = _CONTEXTS[spec.memo_dir] = _Context(spec)
     _CTX, _SINK = ctx, lambda msg: report(topic, msg)
     try:
-        return _job(task)
+        with one_blas_thread():
+            return _job(task)
     finally:
         _CTX, _SINK = None, None
 
@@ -325,6 +343,19 @@ def profile_scene(
     The per-width jobs run on ``jobs`` when given, else on a ``LocalCluster`` of
     ``config.workers`` processes for the duration, or in this process with one worker.
     """
+    with one_blas_thread():
+        return _profile_scene(model_dir, baseline_dir, work_dir, config, progress, log, jobs)
+
+
+def _profile_scene(
+    model_dir: Path | str,
+    baseline_dir: Path | str | None,
+    work_dir: Path | str,
+    config: ProfileConfig,
+    progress: ProgressFn | None,
+    log: Callable[[str], None],
+    jobs: Jobs | None,
+) -> SceneProfile:
     t0 = time.perf_counter()
     model = Representation.load(model_dir)
     frames = model.frames_of("train")
