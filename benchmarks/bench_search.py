@@ -31,7 +31,7 @@ from pathlib import Path
 from nerfhub.errors import InputError
 from nerfhub.offline.build import scene_work
 from nerfhub.offline.encode import baseline_knobs
-from nerfhub.offline.profile import _Context, _Spec, load_ground_truth
+from nerfhub.offline.profile import _Context, _Spec, load_ground_truth, one_blas_thread
 from nerfhub.offline.quality import reference_images, sample_views
 from nerfhub.offline.representation import Representation
 from nerfhub.offline.search import SearchConfig, search_width
@@ -75,7 +75,8 @@ def main(argv: list[str] | None = None) -> int:
         prof = cProfile.Profile()
         t0 = time.perf_counter()
         prof.enable()
-        res = search_width(args.width, ctx.costs, ref_size, config)
+        with one_blas_thread():  # as `nerfhub profile` computes
+            res = search_width(args.width, ctx.costs, ref_size, config)
         prof.disable()
         wall = time.perf_counter() - t0
         ev = ctx.costs.quality_evaluator
