@@ -18,7 +18,7 @@ from nerfhub.offline.build import profile_stored, scene_work
 from nerfhub.offline.encode import Knobs, decode_geometry, decode_mlp, decode_png
 from nerfhub.offline.memo import Memo, VariantCosts
 from nerfhub.offline.pareto import dominated_pairs
-from nerfhub.offline.profile import ProfileConfig, profile_scene
+from nerfhub.offline.profile import ProfileConfig, one_blas_thread, profile_scene
 from nerfhub.offline.quality import QualityEvaluator, reference_images, sample_views
 from nerfhub.offline.render import SceneRenderer
 from nerfhub.offline.representation import Representation
@@ -194,6 +194,19 @@ def test_cli_profile_of_an_unknown_scene_exits_2(
 def test_cli_rejects_a_bad_scene_name(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["profile", "--store", str(tmp_path), "--name", "../up"]) == 2
     assert "name" in capsys.readouterr().err
+
+
+def test_profiling_computes_on_one_blas_thread_and_gives_the_rest_back() -> None:
+    from threadpoolctl import threadpool_info
+
+    def blas_threads() -> set[int]:
+        return {i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"}
+
+    before = blas_threads()
+    assert before  # numpy's OpenBLAS is there to limit
+    with one_blas_thread():
+        assert blas_threads() == {1}
+    assert blas_threads() == before
 
 
 def test_parallel_width_workers_give_the_in_process_result(store: Path, tmp_path: Path) -> None:

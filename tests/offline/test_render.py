@@ -9,7 +9,7 @@ from nerfhub.offline.atlas import truncate_bits
 from nerfhub.offline.camera import Camera, look_at
 from nerfhub.offline.mesh import Mesh
 from nerfhub.offline.mlp import MLPWeights, SlimmableMLP
-from nerfhub.offline.raster import rasterize
+from nerfhub.offline.raster import _setup_triangles, rasterize
 from nerfhub.offline.render import SceneRenderer, render_view
 from nerfhub.offline.representation import Representation
 from tests.offline.scenes import (
@@ -157,6 +157,26 @@ def test_rendering_is_deterministic_and_independent_of_band_count() -> None:
         np.testing.assert_array_equal(results[0], r)
     renderer = SceneRenderer(mesh, atlas, MLPWeights.random(32, seed=2))
     np.testing.assert_array_equal(renderer.render(cam).rgb, renderer.render(cam).rgb)
+
+
+def test_triangle_setup_is_in_face_order_whatever_the_chunks() -> None:
+    # a cloud around the camera: faces in front, behind, and cut by the near plane
+    rng = np.random.default_rng(5)
+    n = 2000
+    cam = Camera(32, 24, 20, 20, 16, 12, look_at(np.array([0.0, -0.2, 0.1]), np.zeros(3)))
+    verts = rng.uniform(-2, 2, (n * 3, 3))
+    cam_xyz = verts @ cam.w2c[:3, :3].T + cam.w2c[:3, 3]
+    uvs = rng.uniform(0, 1, (n * 3, 2))
+    faces = np.arange(n * 3, dtype=np.int64).reshape(n, 3)
+    args = (cam_xyz, uvs, faces, cam.fx, cam.fy, cam.cx, cam.cy, 0.5, cam.width, cam.height)
+    runs = [_setup_triangles(*args, chunks) for chunks in (1, 3, 8, 64, 5000)]
+    for other in runs[1:]:
+        for a, b in zip(runs[0], other, strict=True):
+            np.testing.assert_array_equal(a, b)
+    face_ids = runs[0][5]
+    assert (np.diff(face_ids) >= 0).all()  # face order, each face's triangles together
+    per_face = np.bincount(face_ids, minlength=n)
+    assert {0, 1, 2} <= set(per_face.tolist())  # dropped, kept or cut to one, cut to a quad
 
 
 def test_width_and_bit_depth_pick_the_variant_mlp_and_atlas() -> None:
