@@ -106,8 +106,13 @@ def main() -> int:
 
     servers = {side: _serve(py, args.store) for side, py in (("A", args.a), ("B", args.b))}
     queries = {
-        "baseline": f"scene={args.scene}&view=test:0&bench=off&variant=baseline",
-        "nerfhub": f"scene={args.scene}&view=test:0&bench=off&device={args.device}&qtol=0&fps=30",
+        "baseline": (
+            f"scene={args.scene}&view=test:0&bench=off&settle={e2e.SETTLE_MS}&variant=baseline"
+        ),
+        "nerfhub": (
+            f"scene={args.scene}&view=test:0&bench=off&settle={e2e.SETTLE_MS}"
+            f"&device={args.device}&qtol=0&fps=30"
+        ),
     }
     runs: dict[tuple[str, str], list[tuple[float, dict[str, Any]]]] = {}
     try:

@@ -103,6 +103,8 @@ NETWORKS: dict[str, tuple[float, float]] = {
     "10": (10.0, 80.0),
 }
 PAPER_BASELINE_S = 1.1
+#: bandwidths within this ratio of each other are "as fast" in the Fig. 19 trend check
+SAME_BANDWIDTH = 1.1
 PAPER_EQUIVALENT_RTT_MS = 10.0
 MEASURED_DEVICE = "this-browser"
 FPS_WINDOW_MS = 5000.0
@@ -114,6 +116,17 @@ LOAD_TIMEOUT_MS = 180_000
 #: (traced 2026-12-20, ``client/dev/trace_load.py``). The viewer stamps its own first-frame
 #: time, so the interval only delays when the harness reads it.
 POLL_MS = 50
+#: The viewer's ``settle=`` (ms after the navigation began): its first request waits until
+#: the page's own start-up is over: the paper's latency runs from "the time when a user
+#: requests a scene" (paper §1), in a viewer that is up. Loaded at once, the request went
+#: out 550-850 ms after the navigation, into the page's start-up (its module and Draco
+#: decoder compiles, the GPU process's first frames, and the new tab's initial document
+#: torn down 1 s after the commit: a 70 ms compositor stop on the main thread in
+#: SwiftShader), which took 62-90 ms from the baseline's lego load and 76-162 ms from
+#: nerfhub's (median time before the first frame at paper-equivalent, two runs of 6 loads
+#: each: 1360 / 655 and 1376 / 622 ms loaded at once, 1298 / 493 and 1286 / 546 settled at
+#: 1300 ms; 2026-12-21, ``benchmarks/bench_settle.py``). Costs ~0.5 s a load.
+SETTLE_MS = 1300
 LUT_REPORTS_PER_MINUTE = 6
 REPO = Path(__file__).resolve().parent.parent
 DEFAULT_DEVICES_DIR = REPO / "benchmarks" / "devices"
@@ -613,7 +626,7 @@ def run_scene(
                 "critical_width": m["decision"].get("critical_width"),
             }
     view = ("test", 0)
-    view_q = f"view={view[0]}:{view[1]}&bench=off"
+    view_q = f"view={view[0]}:{view[1]}&bench=off&settle={SETTLE_MS}"
     best = max(
         (v for vs in run.catalog["variants"].values() for v in vs), key=lambda v: v["psnr_db"]
     )
@@ -872,15 +885,29 @@ def targets(
     )
     bw = sorted((n for n in run.networks), key=lambda n: -run.networks[n][0])
     reds = [head[n]["latency_reduction"] for n in bw]
+    # Fig. 19 varies the bandwidth: each network is compared with every one at least
+    # SAME_BANDWIDTH slower; two about as fast (lego's paper-equivalent 10.02 Mbit/s at
+    # 10 ms and the 10 Mbit/s network at 80 ms) are not ordered: a longer round trip adds
+    # the same time to both loads, which lowers the reduction, whatever the bandwidth
+    slower = [
+        (a, b)
+        for a, b in itertools.combinations(bw, 2)
+        if run.networks[a][0] >= SAME_BANDWIDTH * run.networks[b][0]
+    ]
+    broken = [
+        (a, b)
+        for a, b in slower
+        if head[a]["latency_reduction"] is None
+        or head[b]["latency_reduction"] is None
+        or head[b]["latency_reduction"] < head[a]["latency_reduction"] - 0.01
+    ]
     add(
         "reduction grows as the network slows (Fig. 19)",
-        "non-decreasing from the fastest network to the slowest",
+        "non-decreasing from the fastest network to the slowest (networks within "
+        f"{SAME_BANDWIDTH - 1:.0%} of each other's bandwidth not ordered)",
         ", ".join(f"{n}: {_pct(r)}" for n, r in zip(bw, reds, strict=True)),
-        None
-        if len(bw) < 2
-        else all(
-            b is not None and a is not None and b >= a - 0.01 for a, b in itertools.pairwise(reds)
-        ),
+        None if not slower else not broken,
+        "; ".join(f"{b} below {a}" for a, b in broken),
     )
     drop = h["psnr_drop_db"]
     add(
@@ -1007,8 +1034,13 @@ def report_md(doc: dict[str, Any]) -> str:
         "",
         "Every load is a fresh Chromium context (empty cache) throttled through the DevTools "
         "protocol (`Network.emulateNetworkConditionsByRule`), opening the viewer at the "
-        "dataset view `test:0` (benchmark off). Latency = the viewer's "
-        "request-to-first-rendered-frame (`nerfhub:first-frame`); network = Resource Timing "
+        "dataset view `test:0` (benchmark off). The viewer sends its first request "
+        f"{SETTLE_MS} ms after the navigation began (`settle={SETTLE_MS}`), once its own "
+        "start-up is over (its code compiled, the new tab's initial document torn down), so "
+        "that the latency runs from a user's request of a scene in a viewer that is up "
+        "(paper §1). Latency = the "
+        "viewer's request-to-first-rendered-frame (`nerfhub:first-frame`); network = "
+        "Resource Timing "
         "(last blob's `responseEnd` minus the manifest's `startTime`). Quality = PSNR/SSIM of"
         " the captured frame against the highest-quality variant's frame in the same browser "
         "(`ref`) and against the dataset image where the dataset is present (`gt`). fps = "

@@ -62,6 +62,15 @@ function fail(err) {
   rejectReady(err instanceof Error ? err : new Error(message));
 }
 
+/** settle=MS (an integer 0..10000) -> MS; absent -> 0. */
+function settleMs(text) {
+  if (text === null) return 0;
+  if (!/^\d{1,5}$/.test(text.trim()) || Number(text) > 10000) {
+    throw new Error(`settle=${text}: expected whole milliseconds 0..10000 (when after the navigation the first request may go out)`);
+  }
+  return Number(text);
+}
+
 function parseSize(text, what) {
   if (!text) return null;
   const m = /^(\d{1,5})x(\d{1,5})$/i.exec(text.trim());
@@ -493,6 +502,7 @@ async function start() {
   document.title = `${state.scene} · nerfhub`;
   document.getElementById('scene-name').textContent = state.scene;
   if (!['auto', 'on', 'off'].includes(state.bench)) throw new Error(`bench=${state.bench}: expected auto, on or off`);
+  const settle = settleMs(params.get('settle'));
   state.renderer = createRenderer();
   state.deferred = new DeferredRenderer(state.renderer);
   state.device = deviceClass(state.renderer.getContext(), params.get('device'));
@@ -510,6 +520,11 @@ async function start() {
   qtolIn.addEventListener('change', apply);
   fpsIn.addEventListener('change', apply);
   document.getElementById('bench-run').addEventListener('click', () => { runBenchmark().catch(() => {}); });
+  // settle=MS: the first request no sooner than MS after the navigation began, so that the
+  // page's own start-up (its module and decoder compiles, the GPU process's first frames,
+  // the new tab's previous document torn down 1 s after the commit) is over when the
+  // measured request goes out (nerfhub bench e2e; README)
+  if (settle > performance.now()) await new Promise((r) => setTimeout(r, settle - performance.now()));
   await load({ pinned: state.pinned, initial: true });
 }
 

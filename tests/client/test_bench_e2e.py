@@ -167,6 +167,36 @@ def test_the_fps_window_runs_for_the_contexts_that_report_fps() -> None:
     assert no_fps == {"tol-0.5", "tol-1", "tol-2"}
 
 
+def test_the_network_trend_orders_bandwidths_not_round_trips() -> None:
+    run = _run(("550", "10", SWEEP))
+    rows = points(run)
+    head = headline(run, rows)
+    where = analysis(head, rows, run)
+
+    def trend(reductions: dict[str, float], sweep_mbps: float) -> dict[str, Any]:
+        run.networks[SWEEP] = (sweep_mbps, 10.0)
+        for net, r in reductions.items():
+            head[net]["latency_reduction"] = r
+        return next(t for t in targets(run, rows, head, where) if "Fig. 19" in t["check"])
+
+    # lego's case: the paper-equivalent network as fast as the 10 Mbit/s one, with a shorter
+    # round trip and so the larger reduction: the two are not ordered
+    ok = trend({"550": 0.15, "10": 0.47, SWEEP: 0.53}, 10.02)
+    assert ok["ok"] is True, ok
+    assert "550: 15.0 %" in ok["measured"]
+    assert "not ordered" in ok["target"]
+    # twice as fast, it must not give the larger reduction
+    bad = trend({"550": 0.15, "10": 0.47, SWEEP: 0.53}, 20.0)
+    assert bad["ok"] is False, bad
+    assert bad["why"] == "10 below paper-equivalent"
+    # the fastest network's reduction above a slower one's fails whatever the ties
+    bad = trend({"550": 0.50, "10": 0.47, SWEEP: 0.53}, 10.02)
+    assert bad["ok"] is False, bad
+    assert bad["why"] == "10 below 550"
+    # within a point is still non-decreasing
+    assert trend({"550": 0.475, "10": 0.47, SWEEP: 0.53}, 10.02)["ok"] is True
+
+
 def test_report_says_where_fps_is_measured() -> None:
     md = report_md(_doc(_run()))
     assert "measured on the `paper-equivalent` network's loads" in md

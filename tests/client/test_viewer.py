@@ -359,6 +359,20 @@ def test_benchmark_posts_a_report_the_lut_then_uses(page: Any, server: str) -> N
 
 
 # -- error paths ------------------------------------------------------------------------------
+def test_settle_holds_the_first_request_and_a_bad_one_is_explained(page: Any, server: str) -> None:
+    open_viewer(page, server, "scene=small&view=test:0&bench=off&settle=1500")
+    # the manifest's request (and every later one) went out no sooner than 1.5 s after the
+    # navigation began
+    timing = page.evaluate(
+        "performance.getEntriesByType('resource').filter(e => e.name.includes('/scenes/small'))"
+        ".map(e => e.startTime)"
+    )
+    assert timing
+    assert min(timing) >= 1500 - 1, timing
+    page.goto(f"{server}/?scene=small&bench=off&settle=soon")
+    assert "settle=soon: expected whole milliseconds 0..10000" in error_text(page)
+
+
 def test_unknown_scene_shows_the_servers_message(page: Any, server: str) -> None:
     page.goto(f"{server}/?scene=no-such-scene&bench=off")
     text = error_text(page)
