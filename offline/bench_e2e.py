@@ -624,6 +624,7 @@ def run_scene(
                 "size_bytes": int(m["variant"]["size_bytes"]),
                 "rule": m["decision"].get("rule"),
                 "critical_width": m["decision"].get("critical_width"),
+                "meets_fps": m["decision"].get("meets_fps"),
             }
     view = ("test", 0)
     view_q = f"view={view[0]}:{view[1]}&bench=off&settle={SETTLE_MS}"
@@ -786,11 +787,15 @@ def points(run: SceneRun) -> list[dict[str, Any]]:
 
 
 def headline(run: SceneRun, rows: list[dict[str, Any]]) -> dict[str, Any]:
-    """The paper's default context on the device class that affords the widest MLP."""
-    widest = max(
-        run.devices,
-        key=lambda d: (run.negotiation[f"{d.id}/default"]["width"], not d.simulated),
-    )
+    """The paper's default context on the device class that affords the widest MLP: the
+    widest critical width that meets the fps target (a class where no width meets it, which
+    falls back to its fastest, affords none and ranks below), the measured class on a tie."""
+
+    def affords(d: Device) -> tuple[bool, int, bool]:
+        n = run.negotiation[f"{d.id}/default"]
+        return (n.get("meets_fps") is True, int(n["width"]), not d.simulated)
+
+    widest = max(run.devices, key=affords)
     out = {}
     for net in run.networks:
         row = next(
@@ -1076,9 +1081,10 @@ def report_md(doc: dict[str, Any]) -> str:
         lines.append(f"- `{d['id']}` ({tag}) — {d['source']}")
     lines += ["", "## Headline (0 dB, 30 fps)", ""]
     lines += [
-        "The paper's default context on the device class that affords the widest MLP. "
-        "PSNR/SSIM drops are the baseline's minus nerfhub's, against ground truth where "
-        "the dataset view is there (else against the reference frame).",
+        "The paper's default context on the device class that affords the widest MLP (the "
+        "widest critical width that meets the fps target; a class where no width meets it "
+        "affords none). PSNR/SSIM drops are the baseline's minus nerfhub's, against ground "
+        "truth where the dataset view is there (else against the reference frame).",
         "",
         "| scene | network | device | variant | latency ms (baseline) | latency reduction "
         "| bytes (baseline) | on the wire (baseline) | PSNR drop (dB) | SSIM drop | basis "

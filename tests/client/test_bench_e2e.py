@@ -167,6 +167,22 @@ def test_the_fps_window_runs_for_the_contexts_that_report_fps() -> None:
     assert no_fps == {"tol-0.5", "tol-1", "tol-2"}
 
 
+def test_the_headline_class_is_the_widest_that_meets_the_fps_target() -> None:
+    run = _run()
+    dev, sim = run.devices
+    rows = points(run)
+    # neither says whether its width meets the target: the wider critical width
+    assert headline(run, rows)[SWEEP]["device"] == dev.id
+    # the measured class's w64 is its fallback (no width reaches the target), the simulated
+    # class's w16 meets it: the simulated class affords the wider MLP that runs at 30 fps
+    run.negotiation[f"{dev.id}/default"]["meets_fps"] = False
+    run.negotiation[f"{sim.id}/default"]["meets_fps"] = True
+    assert headline(run, rows)[SWEEP]["device"] == f"{sim.id} (simulated)"
+    # both meet it at the same width: the measured class
+    run.negotiation[f"{dev.id}/default"].update(meets_fps=True, width=16)
+    assert headline(run, rows)[SWEEP]["device"] == dev.id
+
+
 def test_the_network_trend_orders_bandwidths_not_round_trips() -> None:
     run = _run(("550", "10", SWEEP))
     rows = points(run)
