@@ -43,16 +43,6 @@ def _settles(text: str) -> list[int]:
     return values
 
 
-def _network(text: str) -> tuple[float, float]:
-    try:
-        mbps, rtt = (float(x) for x in text.split("/"))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r}: expected MBPS/RTT_MS, e.g. 10.05/10") from None
-    if mbps <= 0 or rtt < 0:
-        raise argparse.ArgumentTypeError(f"{text!r}: needs MBPS > 0 and RTT_MS >= 0")
-    return mbps, rtt
-
-
 def _pre(load: dict[str, Any]) -> float:
     return float(load["latency_ms"]) - float(load["parts"]["render_ms"])
 
@@ -65,7 +55,7 @@ def main() -> int:
     ap.add_argument("--scene", required=True)
     ap.add_argument("--settle", type=_settles, default=[0, e2e.SETTLE_MS])
     ap.add_argument("--reps", type=int, default=6)
-    ap.add_argument("--network", type=_network, default=(10.05, 10.0), help="MBPS/RTT_MS")
+    ap.add_argument("--network", type=e2e.network_arg, default=(10.05, 10.0), help="MBPS/RTT_MS")
     ap.add_argument("--device", default="sim-laptop-gpu")
     args = ap.parse_args()
     if not (args.store / "catalogs").is_dir():

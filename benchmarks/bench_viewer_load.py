@@ -67,21 +67,6 @@ def _serve(python: str, store: Path) -> tuple[subprocess.Popen[bytes], str]:
     raise SystemExit(f"{python} -m nerfhub serve did not start")
 
 
-def _network(text: str) -> tuple[float, float]:
-    """A named network (``e2e.NETWORKS``) or ``MBPS/RTT_MS``, e.g. ``10.1/10``."""
-    if text in e2e.NETWORKS:
-        return e2e.NETWORKS[text]
-    try:
-        mbps, rtt = (float(x) for x in text.split("/"))
-    except ValueError:
-        raise argparse.ArgumentTypeError(
-            f"{text!r}: a network is one of {', '.join(sorted(e2e.NETWORKS))} or MBPS/RTT_MS"
-        ) from None
-    if mbps <= 0 or rtt < 0:
-        raise argparse.ArgumentTypeError(f"{text!r}: bandwidth must be > 0 and RTT >= 0")
-    return mbps, rtt
-
-
 PARTS = ("manifest_ms", "download_ms", "decode_ms", "render_ms")
 
 
@@ -93,7 +78,7 @@ def main() -> int:
     ap.add_argument("--b", default=sys.executable, help="this checkout's Python (default)")
     ap.add_argument("--reps", type=int, default=8)
     ap.add_argument(
-        "--network", type=_network, default="550", help="a named network or MBPS/RTT_MS"
+        "--network", type=e2e.network_arg, default="550", help="a named network or MBPS/RTT_MS"
     )
     ap.add_argument(
         "--device",

@@ -275,6 +275,22 @@ def _free_port() -> int:
         return int(s.getsockname()[1])
 
 
+def network_arg(text: str) -> tuple[float, float]:
+    """An argparse type for a network: a name of ``NETWORKS`` or ``MBPS/RTT_MS``, e.g.
+    ``10.05/10`` -> (Mbit/s, RTT ms) (the dev tools and benchmarks that load the viewer)."""
+    if text in NETWORKS:
+        return NETWORKS[text]
+    try:
+        mbps, rtt = (float(x) for x in text.split("/"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"{text!r}: a network is one of {', '.join(sorted(NETWORKS))} or MBPS/RTT_MS"
+        ) from None
+    if not (mbps > 0 and rtt >= 0):
+        raise argparse.ArgumentTypeError(f"{text!r}: bandwidth must be > 0 and RTT >= 0")
+    return mbps, rtt
+
+
 @contextmanager
 def serve(store: Path, log_path: Path) -> Iterator[str]:
     """``nerfhub serve --store STORE`` on a free port; yields its base URL."""

@@ -31,16 +31,6 @@ CATEGORIES = ["devtools.timeline", "blink.user_timing", "v8.execute", "gpu", "vi
 TASKS = {"ThreadControllerImpl::RunTask", "ThreadPool_RunTask"}
 
 
-def network(text: str) -> tuple[float, float]:
-    try:
-        mbps, rtt = (float(x) for x in text.split("/"))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r}: expected MBPS/RTT_MS, e.g. 10/10") from None
-    if mbps <= 0 or rtt < 0:
-        raise argparse.ArgumentTypeError(f"{text!r}: needs MBPS > 0 and RTT_MS >= 0")
-    return mbps, rtt
-
-
 def busy(events: list[dict[str, Any]], t0: float, t1: float) -> dict[str, float]:
     """ms of top-level tasks per thread that start within [t0, t1] (trace µs)."""
     names = {
@@ -59,7 +49,9 @@ def main() -> int:
     )
     ap.add_argument("--store", required=True, type=Path, help="a store with the scene")
     ap.add_argument("--query", required=True, help="the viewer's query string (scene=...)")
-    ap.add_argument("--network", type=network, default=None, help="MBPS/RTT_MS (default: none)")
+    ap.add_argument(
+        "--network", type=e2e.network_arg, default=None, help="MBPS/RTT_MS (default: none)"
+    )
     ap.add_argument("--trace", type=Path, default=None, help="keep the trace JSON here")
     args = ap.parse_args()
     if not (args.store / "catalogs").is_dir():

@@ -21,6 +21,7 @@ from nerfhub.offline.bench_e2e import (
     analysis,
     contexts,
     headline,
+    network_arg,
     points,
     report_md,
     targets,
@@ -181,6 +182,16 @@ def test_the_headline_class_is_the_widest_that_meets_the_fps_target() -> None:
     # both meet it at the same width: the measured class
     run.negotiation[f"{dev.id}/default"].update(meets_fps=True, width=16)
     assert headline(run, rows)[SWEEP]["device"] == dev.id
+
+
+def test_a_network_argument_is_a_name_or_bandwidth_and_round_trip() -> None:
+    import argparse
+
+    assert network_arg("220") == (220.0, 20.0)
+    assert network_arg("10.05/10") == (10.05, 10.0)
+    for bad in ("fast", "0/10", "10/-1", "nan/10", "10/10/10"):
+        with pytest.raises(argparse.ArgumentTypeError, match=repr(bad)):
+            network_arg(bad)
 
 
 def test_the_network_trend_orders_bandwidths_not_round_trips() -> None:
