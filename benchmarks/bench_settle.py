@@ -6,10 +6,10 @@ Run: ``.venv/bin/python benchmarks/bench_settle.py --store STORE --scene NAME
 Serves STORE once and loads, in fresh Chromium contexts throttled as ``nerfhub bench e2e``
 throttles them (``browser_load``'s first-frame report, no fps window), the variant
 negotiated for ``--device`` at 0 dB / 30 fps and the pinned baseline at each ``settle``
-value, rotating the order every repetition. Prints per load the time the request went out
-(ms after the navigation began) and the latency's parts, then per side the medians of the
-part before the first frame (manifest + download + decode: what a simulated device keeps of
-this browser's load) and the reduction that part gives against the baseline's.
+value, rotating the order every repetition. Prints per load the latency and its parts,
+then per side the medians of the part before the first frame (manifest + download +
+decode: what a simulated device keeps of this browser's load) and the reduction that part
+gives against the baseline's.
 
 Measured 2026-12-21 on lego (the bench store of cb1abc6, paper-equivalent 10.05 Mbit/s /
 10 ms, 6 loads each, 2 cores, nothing else running): loaded at once (``settle=0``, the
