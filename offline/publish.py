@@ -11,13 +11,15 @@ a reader sees the previous catalog or the complete new one, never blobs that are
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 from nerfhub.cache.catalog import CatalogEntry, Catalogs
 from nerfhub.cache.schema import CATALOG_SCHEMA
 from nerfhub.cache.store import BlobStore
+from nerfhub.offline.atlas import FeatureAtlas
 from nerfhub.offline.encode import (
     MEDIA_TYPES,
     Knobs,
@@ -31,6 +33,9 @@ from nerfhub.offline.profile import Point, SceneProfile
 from nerfhub.offline.progress import progress_bar
 from nerfhub.offline.representation import Representation
 
+T = TypeVar("T")
+R = TypeVar("R")
+
 
 class _PartWriter:
     """Encodes each part of one representation once and puts it in the store."""
@@ -43,34 +48,50 @@ class _PartWriter:
     def _blob(self, role: str, data: bytes) -> dict[str, Any]:
         return {"sha256": self.store.put(data), "size": len(data), "media_type": MEDIA_TYPES[role]}
 
-    def _get(self, key: tuple[Any, ...], make: Any) -> dict[str, dict[str, Any]]:
-        if key not in self._parts:
-            self._parts[key] = make()
-        return self._parts[key]
+    @staticmethod
+    def _texture_key(k: Knobs) -> tuple[Any, ...]:
+        # implicit texel addressing: the atlas in the order of these very geometry bytes
+        return ("tex", *k.texture_key, *((k.qp,) if k.implicit else ()))
+
+    def prepare(self, knobs: Sequence[Knobs], bar: Any = None, threads: int = 2) -> None:
+        """Encode the parts of ``knobs`` not encoded yet, ``threads`` at a time (libpng,
+        zlib and Draco release the GIL): the geometries, then the texture pairs (an
+        implicit atlas follows its geometry's bytes). One by one, fern's 77 variants took
+        84 s of a cold profile's 20 min on one of the two cores (2026-12-21)."""
+        gkeys = list(dict.fromkeys((k.qp, k.qt, k.draco_cl) for k in knobs))
+        gkeys = [g for g in gkeys if g not in self._geometry]
+
+        def geometry(g: tuple[int, int, int]) -> bytes:
+            return encode_geometry(self.rep.mesh, *g)
+
+        for g, data in zip(gkeys, _map(geometry, gkeys, threads), strict=True):
+            self._geometry[g] = data
+            if bar is not None:
+                bar.update(1)
+        jobs: dict[tuple[Any, ...], tuple[FeatureAtlas, Knobs]] = {}
+        for k in knobs:
+            tkey = self._texture_key(k)
+            if tkey not in self._parts and tkey not in jobs:
+                data = self._geometry[(k.qp, k.qt, k.draco_cl)]
+                jobs[tkey] = (layout_atlas(self.rep, k.layout, data), k)
+
+        def textures(job: tuple[FeatureAtlas, Knobs]) -> tuple[bytes, bytes]:
+            atlas, k = job
+            return encode_textures(atlas, k.bd, k.cf, k.cs, k.png_cl)
+
+        for tkey, pair in zip(jobs, _map(textures, list(jobs.values()), threads), strict=True):
+            self._parts[tkey] = {
+                role: self._blob(role, d) for role, d in zip(("feat0", "feat1"), pair, strict=True)
+            }
+            if bar is not None:
+                bar.update(1)
 
     def blobs(self, k: Knobs) -> dict[str, dict[str, Any]]:
+        self.prepare([k])
         gkey = (k.qp, k.qt, k.draco_cl)
-        if gkey not in self._geometry:
-            self._geometry[gkey] = encode_geometry(self.rep.mesh, *gkey)
         data = self._geometry[gkey]
         geo = self._get(("geo", *gkey), lambda: {"geometry": self._blob("geometry", data)})
-        # implicit texel addressing: the atlas in the order of these very geometry bytes
-        tkey = ("tex", *k.texture_key, *((k.qp,) if k.implicit else ()))
-        tex = self._get(
-            tkey,
-            lambda: dict(
-                zip(
-                    ("feat0", "feat1"),
-                    (
-                        self._blob("feat0", d)
-                        for d in encode_textures(
-                            layout_atlas(self.rep, k.layout, data), k.bd, k.cf, k.cs, k.png_cl
-                        )
-                    ),
-                    strict=True,
-                )
-            ),
-        )
+        tex = self._parts[self._texture_key(k)]
 
         def mlp() -> dict[str, dict[str, Any]]:
             weights, tuned = variant_mlp(self.rep, k.width, k.bd)
@@ -82,6 +103,26 @@ class _PartWriter:
 
         m = self._get(("mlp", k.width, k.bd), mlp)
         return {**geo, **tex, **m}
+
+    def _get(self, key: tuple[Any, ...], make: Any) -> dict[str, dict[str, Any]]:
+        if key not in self._parts:
+            self._parts[key] = make()
+        return self._parts[key]
+
+    def parts_to_encode(self, knobs: Sequence[Knobs]) -> int:
+        """How many encodes ``prepare(knobs)`` runs (geometries and texture pairs)."""
+        geo = {(k.qp, k.qt, k.draco_cl) for k in knobs} - set(self._geometry)
+        tex = {self._texture_key(k) for k in knobs} - set(self._parts)
+        return len(geo) + len(tex)
+
+
+def _map(fn: Callable[[T], R], items: Sequence[T], threads: int) -> Iterator[R]:
+    """``fn`` of each item, ``threads`` at a time, in order."""
+    if threads <= 1 or len(items) <= 1:
+        yield from map(fn, items)
+        return
+    with ThreadPoolExecutor(max_workers=threads) as pool:
+        yield from pool.map(fn, items)
 
 
 def _variant(point: Point, blobs: dict[str, dict[str, Any]], vid: str | None = None) -> dict:
@@ -131,17 +172,24 @@ def build_catalog(
 ) -> dict[str, Any]:
     """Encode every stored variant into ``store`` and return the catalog document."""
     writer = _PartWriter(model, store)
-    total = sum(len(wp.front) for wp in profile.widths.values()) + 1
+    base_writer = writer if baseline is None else _PartWriter(baseline, store)
+    knobs = [p.knobs for wp in profile.widths.values() for p in wp.variants]
+    parts = (
+        [(writer, [*knobs, profile.baseline.knobs])]
+        if baseline is None
+        else [(writer, knobs), (base_writer, [profile.baseline.knobs])]
+    )
+    total = sum(w.parts_to_encode(k) for w, k in parts)
+    with progress_bar(total, "encoding the variants' parts", "part") as bar:
+        for w, k in parts:
+            w.prepare(k, bar)
     variants: dict[str, list[dict[str, Any]]] = {}
-    with progress_bar(total, "storing variants", "variant") as bar:
-        for w, wp in sorted(profile.widths.items()):
-            variants[str(w)] = []
-            for p in sorted(wp.variants, key=lambda p: p.size_bytes):
-                variants[str(w)].append(_variant(p, writer.blobs(p.knobs)))
-                bar.update(1)
-        base_writer = writer if baseline is None else _PartWriter(baseline, store)
-        base = _variant(profile.baseline, base_writer.blobs(profile.baseline.knobs), "baseline")
-        bar.update(1)
+    for w, wp in sorted(profile.widths.items()):
+        variants[str(w)] = [
+            _variant(p, writer.blobs(p.knobs))
+            for p in sorted(wp.variants, key=lambda p: p.size_bytes)
+        ]
+    base = _variant(profile.baseline, base_writer.blobs(profile.baseline.knobs), "baseline")
     cam0 = model.frames[0].camera if model.frames else None
     return {
         "schema": CATALOG_SCHEMA,

@@ -16,10 +16,10 @@ the G-buffers of one ``(QP, QT)`` are computed once and shaded for every ``(widt
 from __future__ import annotations
 
 from collections import OrderedDict
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TypeVar
 
 import numpy as np
 from numpy.typing import NDArray
@@ -35,6 +35,7 @@ from nerfhub.offline.representation import Representation
 from nerfhub.offline.shading import gather_block_features, shade_pixels, to_blocks
 
 F32 = NDArray[np.float32]
+T = TypeVar("T")
 #: the paper's view sample (§3.3.2, Fig. 13)
 DEFAULT_VIEWS = 10
 
@@ -118,6 +119,7 @@ class QualityEvaluator:
         *,
         cache_meshes: int = 8,
         gbuffer_dir: Path | None = None,
+        threads: int = 2,
     ) -> None:
         if len(cameras) != len(references) or not cameras:
             raise InputError(
@@ -134,6 +136,7 @@ class QualityEvaluator:
         self._gbuffers: OrderedDict[tuple[int, int] | None, list[_GBuffer]] = OrderedDict()
         self._cache_meshes = max(1, cache_meshes)
         self._gbuffer_dir = gbuffer_dir
+        self._threads = max(1, threads)
         self.rasterizations = 0  # meshes rasterized so far (for tests and reports)
 
     # -- pass 1, cached per mesh ------------------------------------------------------------
@@ -245,17 +248,40 @@ class QualityEvaluator:
             self._atlases[bits] = flat
         return flat
 
-    def images(self, width: int, bits: int, geometry: tuple[int, int] | None) -> list[F32]:
-        """The variant's renders of every view (what ``nerfhub render`` would write)."""
+    def _shader(
+        self, width: int, bits: int, geometry: tuple[int, int] | None
+    ) -> Callable[[int], F32]:
+        """``view → image``: pass 2 of one view (its G-buffers fetched here, once)."""
         mlp = self.rep.mlp.for_variant(width, bits)
         atlas = self._atlas(bits)
-        out = []
-        for cam, g in zip(self.cameras, self.gbuffers(geometry), strict=True):
+        gbuffers = self.gbuffers(geometry)
+
+        def shade(i: int) -> F32:
+            cam, g = self.cameras[i], gbuffers[i]
             feats, cov = gather_block_features(np, atlas, g.blocks)
             rgb = np.ones((cam.height * cam.width, 3), np.float32)
             rgb[g.hit] = shade_pixels(np, feats, g.dirs, cov.astype(np.float32), mlp)
-            out.append(rgb.reshape(cam.height, cam.width, 3))
-        return out
+            return rgb.reshape(cam.height, cam.width, 3)
+
+        return shade
+
+    def _per_view(self, fn: Callable[[int], T]) -> list[T]:
+        """``fn`` of every view index, ``threads`` views at a time, in view order. Pass 2
+        is numpy gathers, reductions and one-thread BLAS products, which release the GIL:
+        fern's 10 views, 18 scores one view at a time 3.4 s (width 16) and 5.8 s (width 64),
+        two at a time 1.8 and 3.2 s, the same PSNRs to the bit (2026-12-21); one score after
+        another was a quarter of a cold fern profile, on one of the two cores."""
+        views = range(len(self.cameras))
+        if self._threads <= 1 or len(views) <= 1:
+            return [fn(i) for i in views]
+        from concurrent.futures import ThreadPoolExecutor
+
+        with ThreadPoolExecutor(max_workers=min(self._threads, len(views))) as pool:
+            return list(pool.map(fn, views))
+
+    def images(self, width: int, bits: int, geometry: tuple[int, int] | None) -> list[F32]:
+        """The variant's renders of every view (what ``nerfhub render`` would write)."""
+        return self._per_view(self._shader(width, bits, geometry))
 
     def score(
         self,
@@ -270,15 +296,24 @@ class QualityEvaluator:
         ``with_ssim=False`` leaves both SSIMs None: SSIM's five Gaussian-filtered maps per
         image pair were two thirds of profiling's time (the built-in scene, 8 generations:
         109 of 162 s of quality), and NSGA-II ranks by PSNR only (paper §3.3.2)."""
-        imgs = self.images(width, bits, geometry)
+        shade = self._shader(width, bits, geometry)
+        gt = self.ground_truth
 
-        def mean(metric: Any, refs: Sequence[F32]) -> float:
-            return float(np.mean([metric(a, b) for a, b in zip(imgs, refs, strict=True)]))
+        def metrics(i: int) -> tuple[float, float | None, float | None, float | None]:
+            img, ref = shade(i), self.references[i]
+            return (
+                psnr(img, ref),
+                ssim(img, ref) if with_ssim else None,
+                None if gt is None else psnr(img, gt[i]),
+                ssim(img, gt[i]) if with_ssim and gt is not None else None,
+            )
 
-        p = mean(psnr, self.references)
-        s = mean(ssim, self.references) if with_ssim else None
-        if self.ground_truth is None:
-            return QualityScore(p, s)
-        pg = mean(psnr, self.ground_truth)
-        sg = mean(ssim, self.ground_truth) if with_ssim else None
-        return QualityScore(p, s, pg, sg)
+        rows = self._per_view(metrics)
+
+        def mean(j: int) -> float | None:
+            values = [r[j] for r in rows]
+            return None if values[0] is None else float(np.mean(values))
+
+        p = mean(0)
+        assert p is not None
+        return QualityScore(p, mean(1), mean(2), mean(3))

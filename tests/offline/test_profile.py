@@ -358,6 +358,52 @@ def test_prepared_gbuffers_are_the_one_by_one_ones(model: Representation, tmp_pa
     assert ev.rasterizations == 3
 
 
+def test_scores_two_views_at_a_time_are_the_one_by_one_ones(model: Representation) -> None:
+    cams = [f.camera for f in model.frames_of("train")][:3]
+    refs = reference_images(model, cams)
+    gt = [r * 0.9 + 0.05 for r in refs]  # any images of the right size
+    serial = QualityEvaluator(model, cams, refs, gt, threads=1)
+    threaded = QualityEvaluator(model, cams, refs, gt, threads=2)
+    with one_blas_thread():
+        for width, bits, geometry in [(16, 4, (12, 12)), (model.widths[-1], 8, None)]:
+            a = serial.score(width, bits, geometry)
+            assert a == threaded.score(width, bits, geometry)
+            assert None not in (a.ssim, a.psnr_gt_db, a.ssim_gt)
+            quick = threaded.score(width, bits, geometry, with_ssim=False)
+            assert (quick.psnr_db, quick.psnr_gt_db, quick.ssim, quick.ssim_gt) == (
+                a.psnr_db,
+                a.psnr_gt_db,
+                None,
+                None,
+            )
+            for x, y in zip(
+                serial.images(width, bits, geometry),
+                threaded.images(width, bits, geometry),
+                strict=True,
+            ):
+                np.testing.assert_array_equal(x, y)
+
+
+def test_published_parts_encoded_in_threads_are_the_one_by_one_ones(
+    model: Representation, tmp_path: Path
+) -> None:
+    from nerfhub.offline.publish import _PartWriter
+
+    knobs = [
+        Knobs(16, 4, 5, 1, 6, 11, 0, 3),  # implicit texels: the atlas follows Draco's order
+        Knobs(16, 4, 5, 1, 6, 11, 0, 0),  # the same texture knobs, the other coder
+        Knobs(32, 6, 10, 0, 9, 12, 13, 1),
+        Knobs(32, 6, 10, 0, 9, 12, 13, 1),
+    ]
+    threaded = _PartWriter(model, BlobStore(tmp_path / "a"))
+    assert threaded.parts_to_encode(knobs) == 3 + 3  # geometries, texture pairs
+    threaded.prepare(knobs, threads=2)
+    assert threaded.parts_to_encode(knobs) == 0
+    one = _PartWriter(model, BlobStore(tmp_path / "b"))
+    for k in knobs:
+        assert threaded.blobs(k) == one.blobs(k)
+
+
 def test_polish_recombines_the_encoded_parts_and_tries_every_filter(
     model: Representation, tmp_path: Path
 ) -> None:
