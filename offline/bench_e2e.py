@@ -127,6 +127,11 @@ POLL_MS = 50
 #: each: 1360 / 655 and 1376 / 622 ms loaded at once, 1298 / 493 and 1286 / 546 settled at
 #: 1300 ms; 2026-12-21, ``benchmarks/bench_settle.py``). Costs ~0.5 s a load.
 SETTLE_MS = 1300
+#: Tried and dropped (2026-12-21): opening the next load's context and page (~0.6 s, ~1 s
+#: after a fern load) during a load's settle, which would save that time on every load. It
+#: was done by 790 ms (median) of the 1300, yet the new page's start-up reached into the
+#: measured load: lego, paper-equivalent, 6 loads each side by side, median time before the
+#: first frame nerfhub 689 ms with it against 479 alone, the baseline 1338 / 1325.
 LUT_REPORTS_PER_MINUTE = 6
 REPO = Path(__file__).resolve().parent.parent
 DEFAULT_DEVICES_DIR = REPO / "benchmarks" / "devices"

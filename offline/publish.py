@@ -179,10 +179,10 @@ def build_catalog(
         if baseline is None
         else [(writer, knobs), (base_writer, [profile.baseline.knobs])]
     )
-    total = sum(w.parts_to_encode(k) for w, k in parts)
+    total = sum(pw.parts_to_encode(k) for pw, k in parts)
     with progress_bar(total, "encoding the variants' parts", "part") as bar:
-        for w, k in parts:
-            w.prepare(k, bar)
+        for pw, k in parts:
+            pw.prepare(k, bar)
     variants: dict[str, list[dict[str, Any]]] = {}
     for w, wp in sorted(profile.widths.items()):
         variants[str(w)] = [

@@ -312,8 +312,6 @@ class QualityEvaluator:
 
         def mean(j: int) -> float | None:
             values = [r[j] for r in rows]
-            return None if values[0] is None else float(np.mean(values))
+            return None if None in values else float(np.mean([float(v or 0.0) for v in values]))
 
-        p = mean(0)
-        assert p is not None
-        return QualityScore(p, mean(1), mean(2), mean(3))
+        return QualityScore(float(np.mean([r[0] for r in rows])), mean(1), mean(2), mean(3))
