@@ -3,7 +3,7 @@
 FROM python:3.11-slim-bookworm
 
 RUN apt-get update \
-    && apt-get install -y --no-install-recommends make nodejs npm \
+    && apt-get install -y --no-install-recommends make nodejs npm libjemalloc2 \
     && rm -rf /var/lib/apt/lists/*
 
 WORKDIR /opt/nerfhub

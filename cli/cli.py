@@ -458,6 +458,10 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    if argv is None:  # the console script: training and profiling under jemalloc
+        from nerfhub.malloc import reexec_if_heavy
+
+        reexec_if_heavy(args.command)
     try:
         code: int = args.func(args)
     except NerfhubError as exc:
