@@ -84,7 +84,10 @@ $(STORES)/builtin/store/catalogs/builtin.json:
 BENCH_STORES := $(STORES)/fern/catalogs/fern.json $(STORES)/lego/catalogs/lego.json \
   $(STORES)/builtin/store/catalogs/builtin.json
 
+# setup.sh --browser first: the varnish it installs brings libjemalloc2, under which the
+# builds run (cli/malloc.py)
 bench-stores: setup
+	@scripts/setup.sh --browser
 	$(MAKE) -j2 $(BENCH_STORES)
 
 bench-e2e: bench-stores

@@ -2,8 +2,9 @@
 # Idempotent environment setup used by `make demo`, `make test` and the Dockerfile.
 #
 #   scripts/setup.sh            virtualenv + locked Python deps + nerfhub (editable) + client npm deps
-#   scripts/setup.sh --browser  ... and Debian's chromium for the browser tests and varnish for
-#                               the CDN topology tests (apt-get, as root)
+#   scripts/setup.sh --browser  ... and Debian's chromium for the browser tests, varnish for
+#                               the CDN topology tests and libjemalloc2 for training (apt-get,
+#                               as root)
 #   scripts/setup.sh --serve    lean serving node: only the server's locked deps (no JAX)
 #
 # Each step is skipped when its inputs (lock files, pyproject.toml, package-lock.json) are
@@ -94,5 +95,24 @@ if [ "$want_browser" = 1 ] && [ ! -x /usr/sbin/varnishd ]; then
   else
     echo "setup.sh: /usr/sbin/varnishd is missing; as root run: apt-get install varnish" >&2
     exit 2
+  fi
+fi
+
+# -- Debian's jemalloc, under which `nerfhub train/build/profile` run (cli/malloc.py) --------
+# Optional: without it they keep glibc's allocator (slower field training, same results).
+have_jemalloc() {
+  local f
+  for f in /usr/lib/*/libjemalloc.so.2 /usr/lib64/libjemalloc.so.2 /usr/local/lib/libjemalloc.so.2; do
+    [ -f "$f" ] && return 0
+  done
+  return 1
+}
+if [ "$want_browser" = 1 ] && ! have_jemalloc; then
+  if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then
+    echo "==> apt-get install libjemalloc2"
+    apt-get install -y -qq --no-install-recommends libjemalloc2 >/dev/null \
+      || echo "setup.sh: libjemalloc2 not installed; training keeps glibc's allocator" >&2
+  else
+    echo "setup.sh: (optional) as root run: apt-get install libjemalloc2 for faster training" >&2
   fi
 fi
