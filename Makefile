@@ -65,21 +65,21 @@ bench-server: setup
 # leaves ~20 % of the 2 cores idle, and lego and the built-in scene fit beside fern's
 # training (the three in 36.3 min against 43.2 one after another, the same catalogs).
 # Fern is the critical path (beside lego its training took 27 min, then its profile 21 min
-# alone at ~1.6 cores, 2026-12-21), so lego and the built-in scene build at a lower
-# priority (NICE_SIDE): they take what fern leaves idle instead of slowing it down.
-NICE_SIDE := nice -n 10
+# alone at ~1.6 cores, 2026-12-21). Building lego at `nice -n 10` beside it was tried
+# (2026-12-21): fern's field 754 → 631 s, but lego then took 62 min to train and finished
+# its profile >12 min after fern's catalog, so the side stores build at the same priority.
 SHARED := ../shared/data
 STORES := benchmarks/stores
 E2E_OUT := benchmarks/results/e2e
 
 $(STORES)/lego/catalogs/lego.json:
-	$(NICE_SIDE) $(VENV)/nerfhub build $(SHARED)/nerf_synthetic/lego --store $(STORES)/lego --name lego --preset default
+	$(VENV)/nerfhub build $(SHARED)/nerf_synthetic/lego --store $(STORES)/lego --name lego --preset default
 
 $(STORES)/fern/catalogs/fern.json:
 	$(VENV)/nerfhub build $(SHARED)/nerf_llff_data/fern --store $(STORES)/fern --name fern --preset default
 
 $(STORES)/builtin/store/catalogs/builtin.json:
-	$(NICE_SIDE) $(VENV)/nerfhub demo --home $(STORES)/builtin --no-serve
+	$(VENV)/nerfhub demo --home $(STORES)/builtin --no-serve
 
 BENCH_STORES := $(STORES)/fern/catalogs/fern.json $(STORES)/lego/catalogs/lego.json \
   $(STORES)/builtin/store/catalogs/builtin.json
