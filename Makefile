@@ -66,8 +66,9 @@ bench-server: setup
 # training (the three in 36.3 min against 43.2 one after another, the same catalogs).
 # Fern is the critical path (beside lego its training took 27 min, then its profile 21 min
 # alone at ~1.6 cores, 2026-12-21). Building lego at `nice -n 10` beside it was tried
-# (2026-12-21): fern's field 754 → 631 s, but lego then took 62 min to train and finished
-# its profile >12 min after fern's catalog, so the side stores build at the same priority.
+# (2026-12-21, in a run disturbed by other work): fern's field 754 → 631 s, lego's training
+# 12 → 50 min and its catalog 5.7 min after fern's; no clean gain shown, so the side stores
+# build at the same priority.
 SHARED := ../shared/data
 STORES := benchmarks/stores
 E2E_OUT := benchmarks/results/e2e
