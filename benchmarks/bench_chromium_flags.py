@@ -1,0 +1,137 @@
+"""Extra Chromium flags side by side: what they do to the e2e's CPU, wall time and figures.
+
+Run: ``.venv/bin/python benchmarks/bench_chromium_flags.py --store STORE --scene NAME
+[--flags=--disable-gpu-compositing] [--rounds 4] [--reps 2] [--networks paper]``
+
+Runs ``nerfhub bench e2e --store STORE --scene NAME --networks NETWORKS --reps REPS`` once
+with ``e2e.CHROMIUM_ARGS`` as they are and once with ``--flags`` added, alternating, for
+``--rounds`` rounds (each run its own output folder in a temporary directory). Per run it
+prints the wall time, the whole machine's busy CPU seconds (``/proc/stat``: Chromium's
+processes, the harness and the server; run it with nothing else on the machine), the
+scene's headline latency reduction at the first network, and this browser's smoothness
+benchmark (fps per width); then the medians of each side and their ratios. The e2e is
+CPU-bound on 2 cores (88 % busy in ``make bench``), so its CPU is what bounds its time.
+
+Measured 2026-12-21 on lego (the bench store of 8a0f845, ``--networks paper --reps 2``,
+four rounds, 2 cores, nothing else running): ``--disable-gpu-compositing`` CPU 225 / 217 /
+209 s against 235 / 220 / 221 s (−3.5 %), wall −3 %, the headline 62.3 / 62.0 / 55.5 / 60.3 %
+against 56.4 / 57.3 / 59.7 / 55.3 %, but this browser's w16 benchmark 6.5 / 7.3 fps against
+7.0 / 9.1: it changes the measured device; not adopted (docs/results/e2e.md).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shlex
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+REPO = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(REPO))
+
+from nerfhub.offline import bench_e2e as e2e  # noqa: E402
+
+
+def busy_seconds() -> float:
+    """CPU seconds the whole machine has spent busy since boot (``/proc/stat``, all CPUs)."""
+    with open("/proc/stat") as f:
+        fields = [int(x) for x in f.readline().split()[1:9]]
+    idle = fields[3] + fields[4]  # idle + iowait
+    return (sum(fields) - idle) / 100.0  # USER_HZ
+
+
+def one_run(args: argparse.Namespace, extra: list[str], out: Path) -> dict[str, Any]:
+    from nerfhub.cli import main as nerfhub
+
+    base = list(e2e.CHROMIUM_ARGS)
+    e2e.CHROMIUM_ARGS[:] = base + extra
+    try:
+        b0, t0 = busy_seconds(), time.monotonic()
+        rc = nerfhub(
+            [
+                "bench", "e2e", "--out", str(out), "--store", str(args.store),
+                "--scene", args.scene, "--networks", args.networks, "--reps", str(args.reps),
+            ]
+        )  # fmt: skip
+        wall, cpu = time.monotonic() - t0, busy_seconds() - b0
+    finally:
+        e2e.CHROMIUM_ARGS[:] = base
+    if rc != 0:
+        raise SystemExit(f"nerfhub bench e2e exited {rc} with {extra}")
+    doc = json.loads((out / "e2e.json").read_text())
+    nets = doc["headline"][args.scene]
+    first = next(iter(nets))
+    bench = doc["scenes"][0].get("benchmark_here") or {}
+    fps = (bench.get("report") or {}).get("fps") or {}
+    return {
+        "wall_s": wall,
+        "cpu_s": cpu,
+        "network": first,
+        "reduction": float(nets[first]["latency_reduction"]),
+        "fps": {int(w): float(f) for w, f in fps.items()},
+    }
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    ap.add_argument("--store", required=True, type=Path, help="a store with the scene")
+    ap.add_argument("--scene", required=True)
+    ap.add_argument(
+        "--flags",
+        default="--disable-gpu-compositing",
+        help="the Chromium flags to add, one string (write --flags=--a, since it starts with --)",
+    )
+    ap.add_argument("--rounds", type=int, default=4, help="runs of each side (default 4)")
+    ap.add_argument("--reps", type=int, default=2, help="the e2e's --reps (default 2)")
+    ap.add_argument("--networks", default="paper", help="the e2e's --networks (default paper)")
+    args = ap.parse_args()
+    if not (args.store / "catalogs" / f"{args.scene}.json").is_file():
+        ap.error(
+            f"--store {args.store}: no catalogs/{args.scene}.json (build it with `nerfhub build`)"
+        )
+    if args.rounds < 1 or args.reps < 1:
+        ap.error("--rounds and --reps: at least 1")
+    extra = shlex.split(args.flags)
+    if not extra:
+        ap.error("--flags: give at least one Chromium flag")
+    sides = {"as is": [], " ".join(extra): extra}
+    got: dict[str, list[dict[str, Any]]] = {name: [] for name in sides}
+    with tempfile.TemporaryDirectory(prefix="bench-flags-") as tmp:
+        for r in range(args.rounds):
+            order = list(sides.items()) if r % 2 == 0 else list(sides.items())[::-1]
+            for name, flags in order:
+                res = one_run(args, flags, Path(tmp) / f"{r}-{len(got[name])}-{bool(flags)}")
+                got[name].append(res)
+                fps = ", ".join(f"w{w} {f:.2f}" for w, f in sorted(res["fps"].items()))
+                print(
+                    f"round {r} {name:28s} wall {res['wall_s']:6.1f} s  CPU {res['cpu_s']:6.1f} s"
+                    f"  headline ({res['network']}) {res['reduction']:6.1%}  fps {fps}",
+                    flush=True,
+                )
+    print("\nmedians:")
+    med = {
+        name: {k: statistics.median(x[k] for x in runs) for k in ("wall_s", "cpu_s", "reduction")}
+        for name, runs in got.items()
+    }
+    for name, m in med.items():
+        print(
+            f"  {name:28s} wall {m['wall_s']:6.1f} s  CPU {m['cpu_s']:6.1f} s"
+            f"  headline {m['reduction']:6.1%}"
+        )
+    a, b = med["as is"], med[" ".join(extra)]
+    print(
+        f"  ratio (flags / as is): wall {b['wall_s'] / a['wall_s']:.3f}, CPU "
+        f"{b['cpu_s'] / a['cpu_s']:.3f}, headline {b['reduction'] - a['reduction']:+.1%} points"
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
