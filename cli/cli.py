@@ -86,6 +86,14 @@ def add_search_options(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--population", type=_positive_int, default=50, help="NSGA-II population (paper: 50)"
     )
+    p.add_argument(
+        "--cold-widths",
+        action="store_true",
+        help="search every MLP width from a random population, independently and in "
+        "parallel where workers run (the paper, §3.3.1); default: widest first, each width "
+        "starting from the front of the one before it (about a third less search time on "
+        "one machine, the same fronts within 0.5 %% hypervolume)",
+    )
 
 
 def _bits(text: str) -> int:

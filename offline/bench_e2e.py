@@ -58,6 +58,7 @@ from __future__ import annotations
 
 import argparse
 import base64
+import hashlib
 import itertools
 import json
 import os
@@ -663,13 +664,19 @@ def run_scene(
         log(f"  ground truth {run.gt.shape} differs from the frame {ref_frame.shape}: skipped")
         run.gt, run.gt_source = None, None
 
+    # a variant renders the same pixels on every load (its five repetitions, every
+    # network): each distinct frame is scored once (SSIM ~0.13 s a frame of lego or fern)
+    scores: dict[bytes, dict[str, float]] = {}
+
     def score(load: dict[str, Any]) -> None:
         frame = load.pop("frame")
-        load["psnr_ref_db"] = psnr(frame, ref_frame)
-        load["ssim_ref"] = ssim(frame, ref_frame)
-        if run.gt is not None:
-            load["psnr_gt_db"] = psnr(frame, run.gt)
-            load["ssim_gt"] = ssim(frame, run.gt)
+        key = hashlib.sha256(frame.tobytes()).digest()
+        if key not in scores:
+            got = {"psnr_ref_db": psnr(frame, ref_frame), "ssim_ref": ssim(frame, ref_frame)}
+            if run.gt is not None:
+                got.update(psnr_gt_db=psnr(frame, run.gt), ssim_gt=ssim(frame, run.gt))
+            scores[key] = got
+        load.update(scores[key])
 
     # which contexts to load on which network: the default everywhere, the sweeps on one
     for net, cond in run.networks.items():

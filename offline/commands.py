@@ -123,7 +123,10 @@ def cmd_demo(args: argparse.Namespace) -> int:
             name,
             ProfileConfig(
                 search=SearchConfig(
-                    pop_size=args.population, max_generations=args.generations, seed=config.seed
+                    pop_size=args.population,
+                    max_generations=args.generations,
+                    seed=config.seed,
+                    warm_start=not args.cold_widths,
                 ),
                 views=args.views,
             ),

@@ -1,7 +1,9 @@
 """Profiling a trained scene: one quality–size front per MLP width (paper §3.3).
 
 ``profile_scene`` samples the views (§3.3.2), renders the highest-quality references,
-scores the baseline, then runs one NSGA-II search per width — the widths as parallel jobs
+scores the baseline, then runs one NSGA-II search per width — by default one after another,
+widest first, each warm-started from the front before it (beyond the paper:
+``SearchConfig.warm_start``); with ``warm_start`` off, the widths as parallel jobs
 (MLP-based parallelism, §3.3.1) on a Dask cluster or local worker processes
 (``offline/distributed.py``) — and, with ``exact``, the exhaustive front of every width for
 comparison (``offline/search.py`` says why 360 candidates suffice). Evaluations go through
@@ -40,10 +42,13 @@ from nerfhub.offline.search import (
     KNOB_ORDER,
     Evaluated,
     SearchConfig,
+    evaluate_batch,
     exact_front,
+    exchange_rows,
     geometry_grid,
     search_width,
     texture_grid,
+    warm_start_rows,
 )
 
 #: the most variants a width keeps in the store (issue 4: ≤ 60 per width)
@@ -75,13 +80,14 @@ def one_blas_thread() -> Iterator[None]:
         yield
 
 
-def auto_workers(n_widths: int, cpus: int | None = None) -> int:
+def auto_workers(n_jobs: int, cpus: int | None = None) -> int:
     """The default number of profiling processes (``ProfileConfig.workers`` 0): one per
-    width up to the CPU count, or this process on a machine of ``IN_PROCESS_UP_TO_CPUS``."""
+    job that can run at once (each width's search when they are independent) up to the CPU
+    count, or this process on a machine of ``IN_PROCESS_UP_TO_CPUS``."""
     cpus = multiprocessing.cpu_count() if cpus is None else cpus
     if cpus <= IN_PROCESS_UP_TO_CPUS:
         return 1
-    return max(1, min(n_widths, cpus))
+    return max(1, min(n_jobs, cpus))
 
 
 @dataclass(frozen=True)
@@ -89,9 +95,9 @@ class ProfileConfig:
     search: SearchConfig = field(default_factory=SearchConfig)
     #: training views sampled for quality (paper §3.3.2: 10 suffice)
     views: int = DEFAULT_VIEWS
-    #: local worker processes; 0 = ``auto_workers`` (one per width, at most the CPU count;
-    #: this process on 1-2 CPUs); 1 = in this process (ignored when the jobs run on a given
-    #: Dask cluster)
+    #: local worker processes; 0 = ``auto_workers`` (one per job that can run at once, at
+    #: most the CPU count; this process on 1-2 CPUs); 1 = in this process (ignored when
+    #: the jobs run on a given Dask cluster)
     workers: int = 0
     #: compute the exhaustive front of every width too
     exact: bool = False
@@ -137,6 +143,8 @@ class WidthProfile:
     seconds: float
     hypervolume: float
     exact: dict[str, Any] | None = None  # {"front": [Point json], "hypervolume", "seconds"}
+    #: configurations added from the other widths' fronts (``SearchConfig.exchange``)
+    exchanged: int = 0
 
     @property
     def variants(self) -> list[Point]:
@@ -153,6 +161,7 @@ class WidthProfile:
             "seconds": self.seconds,
             "hypervolume": self.hypervolume,
             "exact": self.exact,
+            "exchanged": self.exchanged,
         }
 
 
@@ -262,13 +271,14 @@ def _job(task: tuple[Any, ...]) -> Any:
         _report(("exact-part", 1))
         return None
     if kind == "search":
-        width, ref_size, config, max_variants = task[1:]
+        width, ref_size, config, max_variants, start = task[1:]
         res = search_width(
             width,
             _CTX.costs,
             ref_size,
             config,
             on_generation=lambda ind: _report(("gen", width, ind.generation)),
+            start=start,
         )
         points = _points(res.seen)
         for i in _stored(points, max_variants)[1]:  # the kept variants' SSIMs, here in the worker
@@ -408,22 +418,25 @@ def _profile(
         f"the reference"
     )
 
-    n_workers = config.workers or auto_workers(len(widths))
+    exact_tasks: list[tuple[Any, ...]] = []
+    if config.exact:
+        exact_tasks = [("textures", bd) for bd in range(1, 9)] + [
+            ("geometry", qp) for qp in range(6, 15)
+        ]
+    # warm-started searches run one at a time: workers then only help the exact parts
+    searches_at_once = 1 if config.search.warm_start else len(widths)
+    n_workers = config.workers or auto_workers(searches_at_once + len(exact_tasks))
     if jobs is None:
         log(
             f"profiling {len(widths)} widths "
             + ("in this process" if n_workers <= 1 else f"in {n_workers} worker processes")
             + f" ({model.mesh.n_faces:,} triangles)"
         )
+    # widest first: with a warm start each later width starts from the front before it
     tasks: list[tuple[Any, ...]] = [
-        ("search", w, float(baseline.size_bytes), config.search, config.max_variants)
+        ("search", w, float(baseline.size_bytes), config.search, config.max_variants, None)
         for w in reversed(widths)
     ]
-    exact_tasks: list[tuple[Any, ...]] = []
-    if config.exact:
-        exact_tasks = [("textures", bd) for bd in range(1, 9)] + [
-            ("geometry", qp) for qp in range(6, 15)
-        ]
     results, exact_results = _run(
         spec,
         ctx,
@@ -436,6 +449,10 @@ def _profile(
         jobs,
     )
 
+    exchanged = dict.fromkeys(widths, 0)
+    if config.search.exchange and len(widths) > 1:
+        exchanged = _exchange(ctx.costs, results, widths, log)
+
     out: dict[int, WidthProfile] = {}
     for w in widths:
         r = results[w]
@@ -444,6 +461,12 @@ def _profile(
         from nerfhub.offline.pareto import hypervolume
 
         front, stored = _stored(evaluated, config.max_variants)
+        for i in stored:  # the SSIMs of kept variants the search job did not keep
+            p = evaluated[i]
+            if p.score.ssim is None:
+                k = p.knobs
+                q = ctx.costs.quality(w, k.bd, k.qp, k.qt, with_ssim=True)
+                evaluated[i] = Point(k, p.size_bytes, q)
         hv = hypervolume(pts[front], baseline.size_bytes)
         exact = None
         if w in exact_results:
@@ -451,13 +474,65 @@ def _profile(
             epts = np.array([[p["size_bytes"], p["psnr_db"]] for p in e["front"]], np.float64)
             exact = {**e, "hypervolume": hypervolume(epts, baseline.size_bytes)}
         out[w] = WidthProfile(
-            w, evaluated, stored, [_indicators(h) for h in r["history"]], r["seconds"], hv, exact
+            w,
+            evaluated,
+            stored,
+            [_indicators(h) for h in r["history"]],
+            r["seconds"],
+            hv,
+            exact,
+            exchanged[w],
         )
     return SceneProfile(views, baseline, out, time.perf_counter() - t0, spec.memo_dir)
 
 
+def _exchange(
+    costs: VariantCosts, results: dict[int, Any], widths: Sequence[int], log: Callable[[str], None]
+) -> dict[int, int]:
+    """Every width scores the other widths' front configurations of quality keys it never
+    tried (``search.exchange_rows``), added to its evaluated points in ``results``; here
+    in this process, after the searches (a few scores per width). Returns how many per
+    width."""
+    pts = {w: [Point.from_json(p) for p in results[w]["evaluated"]] for w in widths}
+    rows = exchange_rows(
+        {
+            w: ([p.knobs for p in ps], [p.size_bytes for p in ps], [p.score.psnr_db for p in ps])
+            for w, ps in pts.items()
+        }
+    )
+    t0 = time.perf_counter()
+    added: dict[int, int] = {}
+    for w in widths:
+        seen = Evaluated()
+        if rows[w]:
+            evaluate_batch(w, np.array(rows[w], np.int64), costs, seen)
+        results[w]["evaluated"] = results[w]["evaluated"] + [p.to_json() for p in _points(seen)]
+        added[w] = len(seen)
+    log(
+        "across widths: "
+        + ", ".join(f"w{w} +{added[w]}" for w in widths)
+        + f" configurations of the other fronts' quality keys ({time.perf_counter() - t0:.0f} s)"
+    )
+    return added
+
+
 def _indicators(obj: dict[str, Any]) -> Indicators:
     return Indicators(**obj)
+
+
+def _warm(
+    task: tuple[Any, ...], done: dict[int, Any], order: list[tuple[Any, ...]]
+) -> tuple[Any, ...]:
+    """A search task starting from the front of the search before it in ``order`` (its
+    result in ``done``; the first one starts cold): ``SearchConfig.warm_start``."""
+    i = order.index(task)
+    if i == 0:
+        return task
+    pts = [Point.from_json(p) for p in done[order[i - 1][1]]["evaluated"]]
+    start = warm_start_rows(
+        [p.knobs for p in pts], [p.size_bytes for p in pts], [p.score.psnr_db for p in pts]
+    )
+    return (*task[:-1], start)
 
 
 def _run(
@@ -490,11 +565,12 @@ def _run(
 
     results: dict[int, Any] = {}
     exact: dict[int, Any] = {}
+    chained = bool(searches) and searches[0][3].warm_start
     if jobs is None and n_workers <= 1:
         _CTX, _SINK = ctx, handle
         try:
             for t in searches:
-                results[t[1]] = _job(t)
+                results[t[1]] = _job(_warm(t, results, searches) if chained else t)
             for t in exact_parts:
                 _job(t)
             for t in exact_fronts:
@@ -507,10 +583,18 @@ def _run(
     cluster = Jobs.open(None, n_workers) if jobs is None else jobs
     try:
         shared = cluster.share(spec)
+        # warm-started searches run one after another (each needs the front before it),
+        # beside the exact parts; independent ones all at once (paper §3.3.1)
+        parallel = exact_parts + ([] if chained else searches)
         futures = {
             cluster.submit(_worker_job, shared, t, key=f"profile-{t[0]}-{t[1]}"): t
-            for t in searches + exact_parts
+            for t in parallel
         }
+        for t in searches if chained else []:
+            task = _warm(t, results, searches)
+            one = {cluster.submit(_worker_job, shared, task, key=f"profile-search-{t[1]}"): t}
+            for _, value in cluster.gather(one, handle):
+                results[t[1]] = value
         for t, value in cluster.gather(futures, handle):
             if t[0] == "search":
                 results[t[1]] = value

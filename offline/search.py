@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import itertools
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -50,6 +50,66 @@ def row_knobs(width: int, row: NDArray[np.int64]) -> Knobs:
     return Knobs(width, *(KNOB_VALUES[k][int(i)] for k, i in zip(KNOB_ORDER, row, strict=True)))
 
 
+def knobs_row(k: Knobs) -> list[int]:
+    """The decision vector of ``k`` (``row_knobs``'s inverse, the width aside)."""
+    return [KNOB_VALUES[n].index(getattr(k, n)) for n in KNOB_ORDER]
+
+
+def warm_start_rows(
+    knobs: Sequence[Knobs], sizes: Sequence[int], psnrs: Sequence[float]
+) -> list[list[int]]:
+    """The decision vectors of a finished width's non-dominated configurations (by size
+    ascending): the next width's NSGA-II starts from them (``SearchConfig.warm_start``)."""
+    idx = front_indices(as_points(list(sizes), list(psnrs)))
+    return [knobs_row(knobs[int(i)]) for i in idx]
+
+
+def exchange_rows(
+    widths: Mapping[int, tuple[Sequence[Knobs], Sequence[int], Sequence[float]]],
+) -> dict[int, list[list[int]]]:
+    """Per width, the decision vectors worth evaluating there after every width's search:
+    each other width's non-dominated configurations (knobs, width aside) whose quality key
+    ``(BD, QP, QT)`` this width never evaluated, in key order (``widths``: per width, its
+    evaluated knobs, sizes and PSNRs).
+
+    Beyond the paper. The searches leave each width's front a sample: lego's warm-started
+    width 48 never tried ``(4, 10, 0)``, which width 32 found on its front and which makes
+    width 48's smallest variant at the baseline's quality 452 kB instead of 481 kB. Texture
+    and geometry sizes are the same at every width (the memo has them), so a transferred
+    configuration costs one quality score of its key — a handful per width."""
+    keys = {w: {(k.bd, k.qp, k.qt) for k in kn} for w, (kn, _, _) in widths.items()}
+    fronts = {
+        w: [kn[int(i)] for i in front_indices(as_points(list(sz), list(q)))]
+        for w, (kn, sz, q) in widths.items()
+    }
+    out: dict[int, list[list[int]]] = {}
+    for w in widths:
+        rows = {
+            tuple(knobs_row(k)): (k.bd, k.qp, k.qt)
+            for v, front in fronts.items()
+            if v != w
+            for k in front
+            if (k.bd, k.qp, k.qt) not in keys[w]
+        }
+        out[w] = [list(r) for r in sorted(rows, key=lambda r: (rows[r], r))]
+    return out
+
+
+def initial_rows(start: Sequence[Sequence[int]], config: SearchConfig) -> NDArray[np.int64]:
+    """NSGA-II's first population: the distinct rows of ``start`` (the first ``pop_size``)
+    filled up with seeded random rows, duplicates removed (so it may hold a few fewer than
+    ``pop_size``: pymoo's first generation is then that size)."""
+    hi = np.array([len(KNOB_VALUES[k]) for k in KNOB_ORDER])
+    prev = np.asarray(start, np.int64).reshape(-1, len(KNOB_ORDER))
+    _, first = np.unique(prev, axis=0, return_index=True)
+    prev = prev[np.sort(first)][: config.pop_size]  # distinct rows, in their order
+    if np.any(prev < 0) or np.any(prev >= hi):
+        raise InputError("a warm-start row indexes outside the knobs' values")
+    rng = np.random.default_rng(config.seed)
+    fill = rng.integers(0, hi, size=(config.pop_size - len(prev), len(KNOB_ORDER)))
+    return np.unique(np.vstack([prev, fill]), axis=0)
+
+
 @dataclass(frozen=True)
 class SearchConfig:
     """NSGA-II settings (paper §3.3.2)."""
@@ -68,6 +128,18 @@ class SearchConfig:
     #: fraction would be non-dominated get smaller encodings of the same pixels
     #: (``polish``); 0 is the paper's search alone
     polish_slack: float = 0.1
+    #: beyond the paper (§3.3.1 searches every width independently, in parallel): the
+    #: widths are searched one after another, widest first, each starting from the front of
+    #: the one before it (``warm_start_rows``) instead of a random population. A width's
+    #: good knobs are mostly good for its neighbour (the knobs set texture and geometry
+    #: encodings that every width shares), so the later widths settle in about half the
+    #: generations: lego's cold profile 329 → 217 s, fern's 1,049 → 848 s, hypervolumes
+    #: within −0.5 % .. +0.1 % of the independent searches (2026-12-21, docs/results/
+    #: profiling.md). False restores the paper's independent (and parallel) widths.
+    warm_start: bool = True
+    #: beyond the paper: after the searches, every width also scores the configurations
+    #: of the other widths' fronts whose quality keys it never tried (``exchange_rows``)
+    exchange: bool = True
 
     def __post_init__(self) -> None:
         if self.pop_size < 4 or self.max_generations < 1 or self.patience < 1:
@@ -153,8 +225,9 @@ def _problem_class() -> type:
     return KnobProblem
 
 
-def nsga2(pop_size: int) -> Any:
-    """NSGA-II for integer knobs (FACTS: pymoo 0.6 with rounding repair)."""
+def nsga2(pop_size: int, start: NDArray[np.int64] | None = None) -> Any:
+    """NSGA-II for integer knobs (FACTS: pymoo 0.6 with rounding repair), from a random
+    first population or from the rows ``start`` (``initial_rows``)."""
     from pymoo.algorithms.moo.nsga2 import NSGA2
     from pymoo.operators.crossover.sbx import SBX
     from pymoo.operators.mutation.pm import PM
@@ -163,7 +236,7 @@ def nsga2(pop_size: int) -> Any:
 
     return NSGA2(
         pop_size=pop_size,
-        sampling=IntegerRandomSampling(),
+        sampling=IntegerRandomSampling() if start is None else start.astype(np.float64),
         crossover=SBX(prob=0.9, eta=15, vtype=float, repair=RoundingRepair()),
         mutation=PM(eta=20, vtype=float, repair=RoundingRepair()),
         eliminate_duplicates=True,
@@ -238,8 +311,10 @@ def search_width(
     ref_size: float,
     config: SearchConfig,
     on_generation: Callable[[Indicators], None] | None = None,
+    start: Sequence[Sequence[int]] | None = None,
 ) -> SearchResult:
-    """NSGA-II over the knobs of one width (paper §3.3); deterministic for a seed."""
+    """NSGA-II over the knobs of one width (paper §3.3); deterministic for a seed and
+    ``start`` (the rows of a warm start, ``warm_start_rows``; None: a random population)."""
     from pymoo.optimize import minimize
 
     t0 = time.perf_counter()
@@ -248,7 +323,7 @@ def search_width(
     termination = _termination_class()(seen, ref_size, config, on_generation)
     minimize(
         problem,
-        nsga2(config.pop_size),
+        nsga2(config.pop_size, None if start is None else initial_rows(start, config)),
         termination,
         seed=config.seed,
         verbose=False,

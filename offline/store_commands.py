@@ -21,7 +21,12 @@ from nerfhub.offline.search import SearchConfig
 def _profile_config(args: argparse.Namespace, seed: int) -> ProfileConfig:
     if args.workers < 0:
         raise InputError(f"--workers must be >= 0, got {args.workers}")
-    search = SearchConfig(pop_size=args.population, max_generations=args.generations, seed=seed)
+    search = SearchConfig(
+        pop_size=args.population,
+        max_generations=args.generations,
+        seed=seed,
+        warm_start=not args.cold_widths,
+    )
     # workers 0: profiling picks by the CPU count (profile.auto_workers: in-process on 1-2)
     return ProfileConfig(search=search, views=args.views, workers=args.workers, exact=args.exact)
 

@@ -3,6 +3,7 @@ the memo (resume), the stored catalog and the CLI (paper §3.3, issue 4)."""
 
 from __future__ import annotations
 
+import itertools
 import json
 from dataclasses import replace
 from pathlib import Path
@@ -14,6 +15,7 @@ from nerfhub.cache.catalog import Catalogs
 from nerfhub.cache.schema import catalog_blobs
 from nerfhub.cache.store import BlobStore
 from nerfhub.cli import main
+from nerfhub.errors import InputError
 from nerfhub.offline.build import profile_stored, scene_work
 from nerfhub.offline.encode import Knobs, decode_geometry, decode_mlp, decode_png
 from nerfhub.offline.memo import Memo, VariantCosts
@@ -22,7 +24,16 @@ from nerfhub.offline.profile import ProfileConfig, one_blas_thread, profile_scen
 from nerfhub.offline.quality import QualityEvaluator, reference_images, sample_views
 from nerfhub.offline.render import SceneRenderer
 from nerfhub.offline.representation import Representation
-from nerfhub.offline.search import SearchConfig
+from nerfhub.offline.search import (
+    KNOB_ORDER,
+    KNOB_VALUES,
+    SearchConfig,
+    exchange_rows,
+    initial_rows,
+    knobs_row,
+    row_knobs,
+    warm_start_rows,
+)
 from tests.offline.training_fixtures import copy_of_small_training
 
 pytestmark = pytest.mark.slow
@@ -209,9 +220,13 @@ def test_profiling_computes_on_one_blas_thread_and_gives_the_rest_back() -> None
     assert blas_threads() == before
 
 
-def test_parallel_width_workers_give_the_in_process_result(store: Path, tmp_path: Path) -> None:
+@pytest.mark.parametrize("warm_start", [True, False], ids=["chained", "independent"])
+def test_parallel_width_workers_give_the_in_process_result(
+    store: Path, tmp_path: Path, warm_start: bool
+) -> None:
     work = scene_work(store, "small") / "train"
-    cfg = replace(SMALL, search=replace(SMALL.search, max_generations=2, pop_size=20, seed=3))
+    search = replace(SMALL.search, max_generations=2, pop_size=20, seed=3, warm_start=warm_start)
+    cfg = replace(SMALL, search=search)
     one = profile_scene(work / "model", work / "baseline", tmp_path / "a", cfg, log=lambda _: None)
     two = profile_scene(
         work / "model",
@@ -434,3 +449,113 @@ def test_polish_recombines_the_encoded_parts_and_tries_every_filter(
     for v in KNOB_VALUES["cf"]:  # every PNG filter was tried
         assert costs.size(replace(k, cf=v)) >= seen.sizes[new_a], v
     assert polish(w, costs, seen, slack=0.9) == 0  # nothing left to gain
+
+
+def test_each_width_starts_from_the_front_of_the_width_before_it(
+    store: Path, tmp_path: Path
+) -> None:
+    work = scene_work(store, "small") / "train"
+    search = replace(SMALL.search, max_generations=2, pop_size=20, seed=5)
+    assert search.warm_start  # the default
+    prof = profile_scene(
+        work / "model",
+        work / "baseline",
+        tmp_path / "warm",
+        replace(SMALL, search=search),
+        log=lambda _: None,
+    )
+    widths = sorted(prof.widths, reverse=True)  # widest first
+    for before, after in itertools.pairwise(widths):
+        wp = prof.widths[before]
+        prev = wp.evaluated[: len(wp.evaluated) - wp.exchanged]  # its search's own, in order
+        start = warm_start_rows(
+            [p.knobs for p in prev], [p.size_bytes for p in prev], [p.score.psnr_db for p in prev]
+        )
+        assert start
+        first = {tuple(knobs_row(p.knobs)) for p in prof.widths[after].evaluated[: search.pop_size]}
+        assert {tuple(r) for r in start[: search.pop_size]} <= first, (before, after)
+        # the start is the previous search's non-dominated configurations: its stored
+        # variants among them, those the exchange did not add
+        front = {tuple(knobs_row(p.knobs)) for p in wp.variants} & {
+            tuple(knobs_row(p.knobs)) for p in prev
+        }
+        assert front <= {tuple(r) for r in start}
+    # after the searches every width has tried every quality key on another width's front
+    for w in widths:
+        tried = {(p.knobs.bd, p.knobs.qp, p.knobs.qt) for p in prof.widths[w].evaluated}
+        for v in widths:
+            on_front = {(p.knobs.bd, p.knobs.qp, p.knobs.qt) for p in prof.widths[v].variants}
+            assert on_front <= tried, (w, v)
+    assert sum(prof.widths[w].exchanged for w in widths) > 0
+    for w in widths:  # every stored variant has its SSIM, exchanged ones too
+        assert all(p.score.ssim is not None for p in prof.widths[w].variants)
+    # the widest width starts from random rows: the same as an independent search's
+    cold = profile_scene(
+        work / "model",
+        work / "baseline",
+        tmp_path / "cold",
+        replace(SMALL, search=replace(search, warm_start=False)),
+        log=lambda _: None,
+    )
+    w = widths[0]
+    n = len(prof.widths[w].evaluated) - prof.widths[w].exchanged  # the search's own
+    assert [p.to_json() for p in cold.widths[w].evaluated][:n] == [
+        p.to_json() for p in prof.widths[w].evaluated
+    ][:n]
+    assert any(
+        [p.to_json() for p in cold.widths[x].evaluated]
+        != [p.to_json() for p in prof.widths[x].evaluated]
+        for x in widths[1:]
+    )
+
+
+def test_a_warm_start_population_keeps_its_rows_and_fills_up_with_seeded_random_ones() -> None:
+    cfg = SearchConfig(pop_size=12, seed=4)
+    start = [[0, 1, 2, 3, 4, 0, 6], [1, 1, 1, 1, 1, 1, 1], [0, 1, 2, 3, 4, 0, 6]]
+    rows = initial_rows(start, cfg)
+    assert rows.dtype == np.int64
+    assert rows.shape[1] == len(KNOB_ORDER)
+    assert len(np.unique(rows, axis=0)) == len(rows) >= 10  # duplicates dropped
+    assert {tuple(r) for r in start} <= {tuple(r) for r in rows}
+    np.testing.assert_array_equal(rows, initial_rows(start, cfg))  # seeded
+    assert not np.array_equal(rows, initial_rows(start, replace(cfg, seed=5)))
+    hi = np.array([len(KNOB_VALUES[k]) for k in KNOB_ORDER])
+    assert np.all(rows >= 0)
+    assert np.all(rows < hi)
+    many = [[i % 2, 0, 0, 0, i % 9, 0, 0] for i in range(40)]  # 18 distinct rows
+    assert len(initial_rows(many, cfg)) == cfg.pop_size  # the first 12 distinct ones
+    with pytest.raises(InputError, match="warm-start row"):
+        initial_rows([[0, 0, 0, 0, 99, 0, 0]], cfg)
+    # the knobs of a row are the row's
+    k = row_knobs(48, np.array(start[0]))
+    assert knobs_row(k) == start[0]
+
+
+def test_cli_cold_widths_turns_the_warm_start_off() -> None:
+    from nerfhub.cli import build_parser
+    from nerfhub.offline.store_commands import _profile_config
+
+    for argv, warm in (([], True), (["--cold-widths"], False)):
+        args = build_parser().parse_args(["profile", "--store", "s", "--name", "n", *argv])
+        assert _profile_config(args, seed=0).search.warm_start is warm
+
+
+def test_exchange_offers_each_width_the_other_fronts_untried_quality_keys() -> None:
+    def k(w: int, bd: int, cf: int, qp: int) -> Knobs:
+        return Knobs(w, bd, cf, 2, 8, qp, 0, 6)
+
+    widths = {
+        16: (
+            [k(16, 4, 5, 10), k(16, 3, 5, 9), k(16, 5, 5, 8)],
+            [100, 80, 200],
+            [30.0, 28.0, 20.0],  # the third is dominated
+        ),
+        32: ([k(32, 4, 8, 11), k(32, 4, 1, 10)], [120, 150], [32.0, 31.0]),
+    }
+    rows = exchange_rows(widths)
+    # w32 tried (4, 10, 0) already; of w16's front only (3, 9, 0) is new to it
+    assert rows[32] == [knobs_row(k(16, 3, 5, 9))]
+    # w32's front is (4, 11, 0) alone ((4, 10, 0) at 150 B is dominated there)
+    assert rows[16] == [knobs_row(k(32, 4, 8, 11))]
+    assert row_knobs(32, np.array(rows[32][0])) == k(32, 3, 5, 9)
+    assert exchange_rows({16: widths[16]}) == {16: []}
