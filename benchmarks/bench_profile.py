@@ -5,8 +5,9 @@ Run: ``.venv/bin/python benchmarks/bench_profile.py [--scenes lego fern] [--stor
 trained model and baseline of ``--runs/SCENE`` (``benchmarks/bench_training.py``'s output)
 or, when absent, trains them with ``nerfhub train --preset default``; then
 
-1. ``nerfhub profile`` on a fresh memo, timed: NSGA-II per width, the widths in parallel
-   workers, Pareto variants encoded into the store, the catalog published;
+1. ``nerfhub profile`` on a fresh memo, timed: NSGA-II per width (widest first, each
+   warm-started from the front before it; in parallel workers with ``--cold-widths``),
+   Pareto variants encoded into the store, the catalog published;
 2. ``nerfhub profile --exact`` on the same memo: the same seeded searches (memo lookups)
    plus every width's exhaustive front, for the hypervolume ratio.
 
