@@ -134,8 +134,8 @@ class SearchConfig:
     #: good knobs are mostly good for its neighbour (the knobs set texture and geometry
     #: encodings that every width shares), so the later widths settle in about half the
     #: generations: lego's cold profile 329 → 217 s, fern's 1,049 → 848 s, hypervolumes
-    #: within −0.5 % .. +0.1 % of the independent searches (2026-12-21, docs/results/
-    #: profiling.md). False restores the paper's independent (and parallel) widths.
+    #: within −0.5 % .. +0.1 % of the independent searches (2026-12-21, docs/profiling.md).
+    #: False restores the paper's independent (and parallel) widths (``--cold-widths``).
     warm_start: bool = True
     #: beyond the paper: after the searches, every width also scores the configurations
     #: of the other widths' fronts whose quality keys it never tried (``exchange_rows``)
