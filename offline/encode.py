@@ -309,6 +309,26 @@ def layout_atlas(rep: Representation, layout: int, geometry: bytes | None = None
 
 
 # -- geometry: Draco --------------------------------------------------------------------
+def same_bytes_level(qt: int, level: int) -> int:
+    """The lowest Draco level that writes the same bytes as ``level`` for any mesh at
+    texture-coordinate bits ``qt``: sizes need only one of them encoded.
+
+    DracoPy sets Draco's encoding speed to 10 − level, and Draco's encoder reads the speed
+    only through thresholds: prediction (speed ≥ 10 difference, ≥ 8 difference, ≥ 2
+    parallelogram), the symbol coder's level 10 − speed (< 4, < 6, > 7, > 9), the
+    edgebreaker variant (standard at speed ≥ 5, valence below), one connectivity for all
+    attributes (speed ≥ 6) and the prediction-degree traversal (speed 0). Levels 1 and 2
+    (speeds 9, 8) fall on the same side of every one; with positions alone (``qt`` 0: no
+    second attribute, so the connectivity threshold does not apply) so do 4 and 5. Byte
+    identity checked on lego's and fern's meshes at six (QP, QT) (2026-12-21) and on the test
+    scene's in ``tests/offline/test_profile.py``."""
+    if level == 2:
+        return 1
+    if level == 5 and qt == IMPLICIT_QT:
+        return 4
+    return level
+
+
 def encode_geometry(mesh: Mesh, qp: int, qt: int, level: int) -> bytes:
     """Draco bytes of positions (``qp`` bits) and texture coordinates (``qt`` bits; none
     for ``qt`` 0), no normals. Draco may merge identical (position, uv) vertices and

@@ -31,6 +31,7 @@ from nerfhub.offline.encode import (
     encode_mlp,
     encode_png,
     layout_atlas,
+    same_bytes_level,
     variant_mlp,
 )
 from nerfhub.offline.layout import face_texels
@@ -230,7 +231,8 @@ class VariantCosts:
         return len(todo)
 
     def _geometry_key(self, qp: int, qt: int, level: int) -> str:
-        return f"{self.prefix}/geo/{qp}/{qt}/{level}"
+        # levels that write the same bytes share one entry (``same_bytes_level``)
+        return f"{self.prefix}/geo/{qp}/{qt}/{same_bytes_level(qt, level)}"
 
     def geometry_bytes(self, qp: int, qt: int, level: int) -> int:
         return self._size(

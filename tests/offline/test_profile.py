@@ -559,3 +559,22 @@ def test_exchange_offers_each_width_the_other_fronts_untried_quality_keys() -> N
     assert rows[16] == [knobs_row(k(32, 4, 8, 11))]
     assert row_knobs(32, np.array(rows[32][0])) == k(32, 3, 5, 9)
     assert exchange_rows({16: widths[16]}) == {16: []}
+
+
+def test_draco_levels_sharing_a_memo_entry_write_the_same_bytes(model: Representation) -> None:
+    from nerfhub.offline.encode import encode_geometry, knob_values, same_bytes_level
+
+    shared = 0
+    for qp in (6, 10, 14):
+        for qt in knob_values("qt"):
+            for level in knob_values("draco_cl"):
+                same = same_bytes_level(qt, level)
+                assert same <= level
+                if same != level:
+                    shared += 1
+                    assert encode_geometry(model.mesh, qp, qt, level) == encode_geometry(
+                        model.mesh, qp, qt, same
+                    ), (qp, qt, level, same)
+    assert shared == 3 * (len(knob_values("qt")) + 1)  # level 2 everywhere, 5 at QT 0
+    # and the levels it keeps apart are apart on this mesh (the edgebreaker coders)
+    assert encode_geometry(model.mesh, 10, 0, 6) != encode_geometry(model.mesh, 10, 0, 5)
