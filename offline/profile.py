@@ -493,13 +493,7 @@ def _exchange(
     tried (``search.exchange_rows``), added to its evaluated points in ``results``; here
     in this process, after the searches (a few scores per width). Returns how many per
     width."""
-    pts = {w: [Point.from_json(p) for p in results[w]["evaluated"]] for w in widths}
-    rows = exchange_rows(
-        {
-            w: ([p.knobs for p in ps], [p.size_bytes for p in ps], [p.score.psnr_db for p in ps])
-            for w, ps in pts.items()
-        }
-    )
+    rows = exchange_rows({w: _columns(results[w]["evaluated"]) for w in widths})
     t0 = time.perf_counter()
     added: dict[int, int] = {}
     for w in widths:
@@ -528,11 +522,14 @@ def _warm(
     i = order.index(task)
     if i == 0:
         return task
-    pts = [Point.from_json(p) for p in done[order[i - 1][1]]["evaluated"]]
-    start = warm_start_rows(
-        [p.knobs for p in pts], [p.size_bytes for p in pts], [p.score.psnr_db for p in pts]
-    )
+    start = warm_start_rows(*_columns(done[order[i - 1][1]]["evaluated"]))
     return (*task[:-1], start)
+
+
+def _columns(evaluated: Sequence[dict[str, Any]]) -> tuple[list[Knobs], list[int], list[float]]:
+    """(knobs, sizes, PSNRs) of a search result's evaluated points (their JSON)."""
+    pts = [Point.from_json(p) for p in evaluated]
+    return [p.knobs for p in pts], [p.size_bytes for p in pts], [p.score.psnr_db for p in pts]
 
 
 def _run(
