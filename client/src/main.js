@@ -57,6 +57,7 @@ function fail(err) {
   const message = err && err.message ? err.message : String(err);
   console.error('nerfhub:', message);
   state.failed = true;
+  if (state.manifest) showManifest(state.manifest); // which variant failed
   ui.showError(message, err && err.links ? err.links : null);
   emit('nerfhub:error', { message });
   rejectReady(err instanceof Error ? err : new Error(message));
@@ -225,7 +226,9 @@ async function load({ pinned = null, initial = false } = {}) {
   const t0 = performance.now();
   ui.clearError();
   state.failed = false;
-  ui.loadStatus('asking the server for a variant…');
+  // nothing on the page changes until the first frame (or the indicator, if the load runs
+  // long, ui.INDICATOR_AFTER_MS): every repaint is CPU the decode needs in software GPUs
+  ui.beginLoad('asking the server for a variant…');
   const manifest = await fetchManifest(state.scene, { ...context(), variant: pinned });
   const tManifest = performance.now();
   if (seq !== state.loadSeq) return;
@@ -233,8 +236,8 @@ async function load({ pinned = null, initial = false } = {}) {
   const sameVariant = !initial && state.installed === manifest.variant.id;
   state.manifest = manifest;
   window.nerfhub.manifest = manifest;
-  showManifest(manifest);
   if (sameVariant) {
+    showManifest(manifest);
     ui.hideLoad();
     return;
   }
@@ -293,6 +296,7 @@ async function load({ pinned = null, initial = false } = {}) {
   state.mlp = mlp;
   state.installed = manifest.variant.id;
   state.bytes = bytes;
+  showManifest(manifest);
   ui.setText('bytes', `${bytes.toLocaleString('en-US')} bytes (${ui.formatBytes(bytes)})`, bytes);
 
   if (!state.camera) {

@@ -19,6 +19,17 @@ export function formatBytes(n) {
  * compositor, ~40-100 ms of CPU apiece in this machine's software GPU (SwiftShader), taken
  * from the decoder and the download (2026-12-20); a few updates a second read as smooth. */
 export const PROGRESS_EVERY_MS = 250;
+
+/** How long a load runs before its indicator (#loading: the status and the progress bar)
+ * shows, ms. A load that draws its first frame sooner paints nothing on its way: no
+ * indicator flashing on and off, and no compositor frames competing with the decode for the
+ * CPU (in SwiftShader each one took 40-500 ms of the GPU process's time while lego's
+ * geometry decoded, client/dev/trace_load.py, 2026-12-21). Loads this short read as
+ * immediate; a longer one gets its indicator, then progress every PROGRESS_EVERY_MS. */
+export const INDICATOR_AFTER_MS = 400;
+
+// the load in progress: what its indicator says, whether it shows yet
+const indicator = { shown: false, timer: null, text: '', received: 0, total: 0, bar: false };
 let lastProgress = -Infinity;
 
 /** Whether a progress update at `now` (ms) is due, the one before at `last`: the first
@@ -28,23 +39,57 @@ export function progressDue(now, last, received, total) {
   return received >= total || received === 0 || now - last >= PROGRESS_EVERY_MS;
 }
 
-export function showLoad(received, total) {
-  const now = performance.now();
-  if (!progressDue(now, lastProgress, received, total)) return;
-  lastProgress = now;
-  const bar = $('load-progress');
+function paintIndicator() {
   const box = $('loading');
-  if (box) box.hidden = false;
+  const bar = $('load-progress');
   if (bar) {
-    bar.max = Math.max(total, 1);
-    bar.value = Math.min(received, bar.max);
+    bar.hidden = !indicator.bar;
+    bar.max = Math.max(indicator.total, 1);
+    bar.value = Math.min(indicator.received, bar.max);
   }
-  setText('load-status', `downloading ${formatBytes(received)} of ${formatBytes(total)}`);
+  setText('load-status', indicator.text);
+  if (box) box.hidden = false;
 }
 
-export function loadStatus(text) { setText('load-status', text); const box = $('loading'); if (box) box.hidden = false; }
+/** A load starts, its status `text`: the indicator shows if it is still running
+ * INDICATOR_AFTER_MS from now, with what the load has said by then. */
+export function beginLoad(text) {
+  clearTimeout(indicator.timer);
+  Object.assign(indicator, { shown: false, text, received: 0, total: 0, bar: false });
+  lastProgress = -Infinity;
+  indicator.timer = setTimeout(() => {
+    indicator.shown = true;
+    lastProgress = performance.now();
+    paintIndicator();
+  }, INDICATOR_AFTER_MS);
+}
 
-export function hideLoad() { const box = $('loading'); if (box) box.hidden = true; }
+/** The load's status is now `text` (painted only once the indicator shows). */
+export function loadStatus(text) {
+  Object.assign(indicator, { text, bar: false });
+  if (indicator.shown) paintIndicator();
+}
+
+/** `received` of the load's `total` bytes are in (painted once the indicator shows, then at
+ * most one update per PROGRESS_EVERY_MS, see progressDue). */
+export function showLoad(received, total) {
+  Object.assign(indicator, {
+    text: `downloading ${formatBytes(received)} of ${formatBytes(total)}`,
+    received, total, bar: true,
+  });
+  const now = performance.now();
+  if (!indicator.shown || !progressDue(now, lastProgress, received, total)) return;
+  lastProgress = now;
+  paintIndicator();
+}
+
+/** The load is over (its first frame drawn, or it failed): the indicator goes, or never shows. */
+export function hideLoad() {
+  clearTimeout(indicator.timer);
+  indicator.shown = false;
+  const box = $('loading');
+  if (box) box.hidden = true;
+}
 
 /** Show an error in #error (role="alert"); `links`: [{href, text}] listed under it. */
 export function showError(message, links = null) {

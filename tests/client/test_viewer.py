@@ -226,6 +226,79 @@ def test_progress_updates_are_spaced_out(page: Any, server: str) -> None:
     assert cases == [True, True, False, True, True]
 
 
+def test_a_short_load_shows_no_indicator_and_a_long_one_does(page: Any, server: str) -> None:
+    """The load indicator waits INDICATOR_AFTER_MS: a load over sooner never paints it (no
+    repaint competes with the decode), a longer one shows what the load says by then."""
+    open_viewer(page, server, "scene=small&view=test:0&bench=off")
+    got = page.evaluate(
+        """async () => {
+          const ui = await import('/client/src/ui.js');
+          const box = document.getElementById('loading');
+          const status = document.getElementById('load-status');
+          const sleep = (ms) => new Promise((r) => setTimeout(r, ms));
+          const after = ui.INDICATOR_AFTER_MS;
+          ui.beginLoad('asking');
+          ui.showLoad(10, 100);
+          const atOnce = box.hidden;
+          await sleep(after / 4);
+          ui.hideLoad(); // the first frame, before the indicator was due
+          await sleep(after + 200);
+          const short = box.hidden;
+          ui.beginLoad('asking');
+          await sleep(after + 200);
+          const long = { hidden: box.hidden, text: status.textContent };
+          ui.showLoad(100, 100); // the last byte: painted at once
+          const done = status.textContent;
+          ui.hideLoad();
+          return { atOnce, short, long, done, gone: box.hidden };
+        }"""
+    )
+    assert got == {
+        "atOnce": True,
+        "short": True,
+        "long": {"hidden": False, "text": "asking"},
+        "done": "downloading 100 B of 100 B",
+        "gone": True,
+    }
+
+
+def test_a_slow_load_shows_its_progress_over_the_canvas(page: Any, server: str) -> None:
+    """Throttled so that the baseline takes ~3 s: the indicator shows during the load, not
+    before INDICATOR_AFTER_MS, without moving the canvas, and is gone at the first frame."""
+    from nerfhub.offline.bench_e2e import throttle
+
+    manifest = get_json(f"{server}/scenes/small?variant=baseline")
+    size = sum(int(a["size"]) for a in manifest["assets"].values())
+    page.add_init_script(
+        """
+        window.__shown = [];
+        new MutationObserver(() => {
+          const box = document.getElementById('loading');
+          const canvas = document.getElementById('view');
+          if (box && !box.hidden) {
+            window.__shown.push({ t: performance.now(), top: canvas.getBoundingClientRect().top,
+              text: document.getElementById('load-status').textContent });
+          }
+        }).observe(document, { subtree: true, attributes: true, childList: true,
+                               characterData: true });
+        """
+    )
+    throttle(page.context, page, (size * 8 / 3.0 / 1e6, 20.0))
+    detail = open_viewer(page, server, "scene=small&view=test:0&bench=off&variant=baseline")
+    shown = page.evaluate("window.__shown")
+    after = page.evaluate("(async () => (await import('/client/src/ui.js')).INDICATOR_AFTER_MS)()")
+    first_frame = page.evaluate("performance.getEntriesByName('nerfhub:first-frame')[0].startTime")
+    top = page.evaluate("document.getElementById('view').getBoundingClientRect().top")
+    assert detail["latency_ms"] > 2000, detail["parts"]
+    assert shown, "the indicator never showed in a 3 s load"
+    load_start = first_frame - detail["latency_ms"]
+    assert shown[0]["t"] - load_start >= after - 5, (shown[0], load_start)
+    assert any(s["text"].startswith("downloading") for s in shown), shown
+    assert {s["top"] for s in shown} == {top}  # the canvas stayed where it is
+    assert page.evaluate("document.getElementById('loading').hidden")
+    assert not page.console_errors
+
+
 def test_the_draco_decoder_is_warmed_once(page: Any, server: str) -> None:
     open_viewer(page, server, "scene=small&view=test:0&bench=off")
     got = page.evaluate(
