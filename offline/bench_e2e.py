@@ -96,6 +96,9 @@ CHROMIUM_ARGS = [
     "--disable-sync",
     "--no-first-run",
 ]
+#: more arguments for the ``nerfhub serve`` the harness starts (none: the packaged viewer);
+#: side-by-side tools set ``["--client-dir", DIR]`` to measure another viewer
+SERVE_ARGS: list[str] = []
 #: name → (Mbit/s, RTT ms); "paper-equivalent" is computed per scene
 NETWORKS: dict[str, tuple[float, float]] = {
     "550": (550.0, 10.0),
@@ -299,10 +302,11 @@ def network_arg(text: str) -> tuple[float, float]:
 
 @contextmanager
 def serve(store: Path, log_path: Path) -> Iterator[str]:
-    """``nerfhub serve --store STORE`` on a free port; yields its base URL."""
+    """``nerfhub serve --store STORE`` (and SERVE_ARGS) on a free port; yields its base URL."""
     port = _free_port()
     env = {**os.environ, "NERFHUB_ADMIN_TOKEN": secrets.token_hex(16)}
     cmd = [sys.executable, "-m", "nerfhub", "serve", "--store", str(store), "--port", str(port)]
+    cmd += SERVE_ARGS
     with log_path.open("w") as log:
         proc = subprocess.Popen(cmd, env=env, stdout=log, stderr=subprocess.STDOUT)
         base = f"http://127.0.0.1:{port}"

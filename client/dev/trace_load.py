@@ -53,10 +53,20 @@ def main() -> int:
         "--network", type=e2e.network_arg, default=None, help="MBPS/RTT_MS (default: none)"
     )
     ap.add_argument("--trace", type=Path, default=None, help="keep the trace JSON here")
+    ap.add_argument(
+        "--client-dir",
+        type=Path,
+        default=None,
+        help="serve this viewer (a client/ folder, e.g. of an older worktree) instead",
+    )
     args = ap.parse_args()
     if not (args.store / "catalogs").is_dir():
         ap.error(f"--store {args.store}: no catalogs/ folder (build one with `nerfhub build`)")
     trace = args.trace or Path(tempfile.mkdtemp()) / "trace.json"
+    if args.client_dir is not None:
+        if not (args.client_dir / "index.html").is_file():
+            ap.error(f"--client-dir {args.client_dir}: no index.html (give a client/ folder)")
+        e2e.SERVE_ARGS[:] = ["--client-dir", str(args.client_dir)]
     with (
         e2e.serve(args.store, trace.with_suffix(".serve.log")) as base,
         sync_playwright() as pw,

@@ -1,11 +1,16 @@
-"""Extra Chromium flags side by side: what they do to the e2e's CPU, wall time and figures.
+"""A change on the browser's side, side by side: what extra Chromium flags or another viewer
+do to the e2e's CPU, wall time and figures.
 
-Run: ``.venv/bin/python benchmarks/bench_chromium_flags.py --store STORE --scene NAME
-[--flags=--disable-gpu-compositing] [--rounds 4] [--reps 2] [--networks paper]``
+Run: ``.venv/bin/python benchmarks/bench_e2e_ab.py --store STORE --scene NAME
+[--flags=--disable-gpu-compositing | --client-dir OLD/client] [--rounds 4] [--reps 2]
+[--networks paper]``
 
 Runs ``nerfhub bench e2e --store STORE --scene NAME --networks NETWORKS --reps REPS`` once
-with ``e2e.CHROMIUM_ARGS`` as they are and once with ``--flags`` added, alternating, for
-``--rounds`` rounds (each run its own output folder in a temporary directory). Per run it
+as it is (``e2e.CHROMIUM_ARGS``, the checkout's viewer) and once changed — ``--flags``
+added to Chromium's arguments, and/or the server serving ``--client-dir``'s viewer (a
+``client/`` folder with its ``node_modules``, e.g. a ``git worktree`` of another commit) —
+alternating, for ``--rounds`` rounds (each run its own output folder in a temporary
+directory). Per run it
 prints the wall time, the whole machine's busy CPU seconds (``/proc/stat``: Chromium's
 processes, the harness and the server; run it with nothing else on the machine), the
 scene's headline latency reduction at the first network, and this browser's smoothness
@@ -45,11 +50,14 @@ def busy_seconds() -> float:
     return (sum(fields) - idle) / 100.0  # USER_HZ
 
 
-def one_run(args: argparse.Namespace, extra: list[str], out: Path) -> dict[str, Any]:
+def one_run(
+    args: argparse.Namespace, extra: list[str], client: Path | None, out: Path
+) -> dict[str, Any]:
     from nerfhub.cli import main as nerfhub
 
     base = list(e2e.CHROMIUM_ARGS)
     e2e.CHROMIUM_ARGS[:] = base + extra
+    e2e.SERVE_ARGS[:] = ["--client-dir", str(client)] if client else []
     try:
         b0, t0 = busy_seconds(), time.monotonic()
         rc = nerfhub(
@@ -61,8 +69,9 @@ def one_run(args: argparse.Namespace, extra: list[str], out: Path) -> dict[str, 
         wall, cpu = time.monotonic() - t0, busy_seconds() - b0
     finally:
         e2e.CHROMIUM_ARGS[:] = base
+        e2e.SERVE_ARGS[:] = []
     if rc != 0:
-        raise SystemExit(f"nerfhub bench e2e exited {rc} with {extra}")
+        raise SystemExit(f"nerfhub bench e2e exited {rc} with {extra} {client or ''}")
     doc = json.loads((out / "e2e.json").read_text())
     nets = doc["headline"][args.scene]
     first = next(iter(nets))
@@ -85,8 +94,15 @@ def main() -> int:
     ap.add_argument("--scene", required=True)
     ap.add_argument(
         "--flags",
-        default="--disable-gpu-compositing",
-        help="the Chromium flags to add, one string (write --flags=--a, since it starts with --)",
+        default=None,
+        help="the Chromium flags to add, one string (write --flags=--a, since it starts with "
+        "--; default --disable-gpu-compositing unless --client-dir)",
+    )
+    ap.add_argument(
+        "--client-dir",
+        type=Path,
+        default=None,
+        help="the changed side serves this viewer (a client/ folder with its node_modules)",
     )
     ap.add_argument("--rounds", type=int, default=4, help="runs of each side (default 4)")
     ap.add_argument("--reps", type=int, default=2, help="the e2e's --reps (default 2)")
@@ -98,16 +114,24 @@ def main() -> int:
         )
     if args.rounds < 1 or args.reps < 1:
         ap.error("--rounds and --reps: at least 1")
+    if args.client_dir is not None and not (args.client_dir / "index.html").is_file():
+        ap.error(f"--client-dir {args.client_dir}: no index.html (give a client/ folder)")
+    if args.flags is None:
+        args.flags = "" if args.client_dir else "--disable-gpu-compositing"
     extra = shlex.split(args.flags)
-    if not extra:
-        ap.error("--flags: give at least one Chromium flag")
-    sides = {"as is": [], " ".join(extra): extra}
+    if not extra and args.client_dir is None:
+        ap.error("--flags: give at least one Chromium flag (or --client-dir)")
+    changed = " ".join([*extra, *([f"viewer {args.client_dir}"] if args.client_dir else [])])
+    sides: dict[str, tuple[list[str], Path | None]] = {
+        "as is": ([], None),
+        changed: (extra, args.client_dir),
+    }
     got: dict[str, list[dict[str, Any]]] = {name: [] for name in sides}
     with tempfile.TemporaryDirectory(prefix="bench-flags-") as tmp:
         for r in range(args.rounds):
             order = list(sides.items()) if r % 2 == 0 else list(sides.items())[::-1]
-            for name, flags in order:
-                res = one_run(args, flags, Path(tmp) / f"{r}-{len(got[name])}-{bool(flags)}")
+            for i, (name, (flags, client)) in enumerate(order):
+                res = one_run(args, flags, client, Path(tmp) / f"{r}-{i}")
                 got[name].append(res)
                 fps = ", ".join(f"w{w} {f:.2f}" for w, f in sorted(res["fps"].items()))
                 print(
@@ -125,9 +149,9 @@ def main() -> int:
             f"  {name:28s} wall {m['wall_s']:6.1f} s  CPU {m['cpu_s']:6.1f} s"
             f"  headline {m['reduction']:6.1%}"
         )
-    a, b = med["as is"], med[" ".join(extra)]
+    a, b = med["as is"], med[changed]
     print(
-        f"  ratio (flags / as is): wall {b['wall_s'] / a['wall_s']:.3f}, CPU "
+        f"  ratio (changed / as is): wall {b['wall_s'] / a['wall_s']:.3f}, CPU "
         f"{b['cpu_s'] / a['cpu_s']:.3f}, headline {b['reduction'] - a['reduction']:+.1%} points"
     )
     return 0
