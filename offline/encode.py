@@ -376,13 +376,38 @@ def decode_geometry(data: bytes, atlas_size: tuple[int, int] | None = None) -> M
         raise InputError(f"malformed Draco geometry: {exc}") from exc
 
 
+def draco_dequantized(values: NDArray[np.float32], bits: int) -> NDArray[np.float32]:
+    """``values`` (N, C) as a Draco decoder returns them from ``bits``-bit quantization, in
+    float32 as Draco computes them: one range for all components (the largest extent, 1
+    where all values are equal) from each component's minimum over all N values, q =
+    floor((x - min) * ((2^bits - 1) / range) + 0.5), decoded as q * (range / (2^bits - 1))
+    + min (Draco's attribute quantization transform, quantizer and dequantizer). Pure."""
+    v = np.asarray(values, dtype=np.float32)
+    cols = np.ascontiguousarray(v.T)  # a reduction along rows of (N, C) is ~40x slower
+    lo = cols.min(axis=1)
+    extent = np.float32((cols.max(axis=1) - lo).max())
+    if extent == 0:
+        extent = np.float32(1.0)
+    top = np.float32((1 << bits) - 1)
+    q = np.floor((v - lo) * np.float32(top / extent) + np.float32(0.5))
+    out: NDArray[np.float32] = (q * np.float32(extent / top) + lo).astype(np.float32)
+    return out
+
+
 def quantized_mesh(mesh: Mesh, qp: int, qt: int) -> Mesh:
-    """The mesh a client decodes from any level at (qp, qt); level 0 is the fastest. For
-    ``qt`` 0: the decoded positions in the original triangle order with the original UVs,
-    which renders as the decoder's mesh on its atlas (``layout.quantized_original``)."""
-    if _int_knob("qt", qt) == IMPLICIT_QT:
-        return quantized_original(mesh, _int_knob("qp", qp))
-    return decode_geometry(encode_geometry(mesh, qp, qt, 0))
+    """The mesh a client decodes from any level at (qp, qt) (the set of triangles is the
+    same at every level). For ``qt`` > 0: what level 0 decodes — the triangles in the
+    original order, each from the same first corner, every value quantized as Draco does
+    (``draco_dequantized``: equal, value for value, to decoding a level-0 encode, which it
+    replaces: that encode and decode were 11 % of a cold fern profile's CPU, 2026-12-21).
+    For ``qt`` 0: the decoded positions in the original triangle order with the original
+    UVs, which renders as the decoder's mesh on its atlas (``layout.quantized_original``)."""
+    qp, qt = _int_knob("qp", qp), _int_knob("qt", qt)
+    if qt == IMPLICIT_QT:
+        return quantized_original(mesh, qp)
+    if mesh.n_faces == 0:
+        raise InputError("cannot Draco-encode a mesh without triangles")
+    return Mesh(draco_dequantized(mesh.vertices, qp), draco_dequantized(mesh.uvs, qt), mesh.faces)
 
 
 # -- MLP: MobileNeRF's mlp.json ---------------------------------------------------------

@@ -352,6 +352,40 @@ def test_every_draco_level_decodes_to_the_same_triangles(qp: int, qt: int) -> No
         assert triangle_set(decode_geometry(b)) == reference
 
 
+def awkward_mesh(seed: int) -> Mesh:
+    """Shared vertices, positions repeated with other UVs, near-duplicates that merge at low
+    qp, a quarter of the vertices unreferenced and far away (they still set Draco's range),
+    repeated triangles; an off-centre scale."""
+    rng = np.random.default_rng(seed)
+    k = 400
+    base = rng.uniform(-1.0, 1.0, (k, 3)) * rng.uniform(0.1, 10.0)
+    near = base + rng.normal(0.0, 1e-4, base.shape)
+    vertices = np.concatenate([base, near, base, rng.uniform(5.0, 6.0, (k, 3))])
+    uvs = rng.uniform(0.0, 1.0, (4 * k, 2))
+    i = rng.integers(0, k, 1500)
+    faces = np.concatenate(
+        [np.stack([i, i + k, (i + 1) % k], 1), np.stack([i, i + 2 * k, (i + 3) % k], 1)]
+    )
+    return Mesh(vertices, uvs, faces)
+
+
+@pytest.mark.parametrize(
+    "mesh",
+    [sphere_mesh(), awkward_mesh(0), awkward_mesh(1)],
+    ids=["sphere", "awkward0", "awkward1"],
+)
+def test_quantized_mesh_is_a_level_0_decode_value_for_value(mesh: Mesh) -> None:
+    """``quantized_mesh`` (qt > 0) computes Draco's quantization instead of encoding and
+    decoding at level 0: every corner of every triangle, in order, bit for bit the same."""
+    for qp, qt in itertools.product(range(6, 15), range(10, 15)):
+        ours = quantized_mesh(mesh, qp, qt)
+        draco = decode_geometry(encode_geometry(mesh, qp, qt, 0))
+        assert ours.n_faces == draco.n_faces == mesh.n_faces
+        for a, b in ((ours.vertices, draco.vertices), (ours.uvs, draco.uvs)):
+            assert a.dtype == b.dtype == np.float32
+            np.testing.assert_array_equal(a[ours.faces], b[draco.faces], err_msg=f"qp {qp} qt {qt}")
+
+
 def test_more_position_bits_give_smaller_errors() -> None:
     mesh = sphere_mesh()
     errors = [
