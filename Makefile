@@ -64,8 +64,9 @@ bench-server: setup
 # docs/results/e2e.md. The stores build two at a time, fern (the longest) first: training
 # leaves ~20 % of the 2 cores idle, and lego and the built-in scene fit beside fern's
 # training (the three in 36.3 min against 43.2 one after another, the same catalogs).
-# Fern is the critical path (beside lego its training took 24.5 min, then its profile 13.9 min
-# alone at ~1.8 cores, its catalog 40.2 min into a 61.6-min `make bench`, 2026-12-21). Building lego at `nice -n 10` beside it was tried
+# Fern is the critical path (beside lego its training took 19.1 min, then its profile 12.1 min
+# alone at ~1.9 cores, its catalog 33.0 min into a 54.3-min `make bench`, 2026-12-21; 24.5,
+# 13.9, 40.2 and 61.6 min on the slower VM of the session before). Building lego at `nice -n 10` beside it was tried
 # (2026-12-21, in a run disturbed by other work): fern's field 754 → 631 s, lego's training
 # 12 → 50 min and its catalog 5.7 min after fern's; no clean gain shown, so the side stores
 # build at the same priority.
