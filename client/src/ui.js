@@ -64,9 +64,10 @@ export function beginLoad(text) {
   }, INDICATOR_AFTER_MS);
 }
 
-/** The load's status is now `text` (painted only once the indicator shows). */
+/** The load's status is now `text` (painted only once the indicator shows; a progress bar
+ * already shown stays, full once the download is). */
 export function loadStatus(text) {
-  Object.assign(indicator, { text, bar: false });
+  indicator.text = text;
   if (indicator.shown) paintIndicator();
 }
 
