@@ -116,6 +116,11 @@ def main() -> int:
         ap.error("--rounds and --reps: at least 1")
     if args.client_dir is not None and not (args.client_dir / "index.html").is_file():
         ap.error(f"--client-dir {args.client_dir}: no index.html (give a client/ folder)")
+    if args.client_dir is not None and not (args.client_dir / "node_modules" / "three").is_dir():
+        ap.error(
+            f"--client-dir {args.client_dir}: no node_modules/three (copy the checkout's "
+            "client/node_modules into it, or run `npm ci` there)"
+        )
     if args.flags is None:
         args.flags = "" if args.client_dir else "--disable-gpu-compositing"
     extra = shlex.split(args.flags)

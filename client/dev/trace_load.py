@@ -66,6 +66,11 @@ def main() -> int:
     if args.client_dir is not None:
         if not (args.client_dir / "index.html").is_file():
             ap.error(f"--client-dir {args.client_dir}: no index.html (give a client/ folder)")
+        if not (args.client_dir / "node_modules" / "three").is_dir():
+            ap.error(
+                f"--client-dir {args.client_dir}: no node_modules/three (copy the checkout's "
+                "client/node_modules into it, or run `npm ci` there)"
+            )
         e2e.SERVE_ARGS[:] = ["--client-dir", str(args.client_dir)]
     with (
         e2e.serve(args.store, trace.with_suffix(".serve.log")) as base,
