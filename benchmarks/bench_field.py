@@ -37,11 +37,11 @@ from typing import Any
 
 import numpy as np
 
-from nerfhub.offline import field
-from nerfhub.offline.dataset import load_dataset
-from nerfhub.offline.presets import preset
-from nerfhub.offline.space import space_for
-from nerfhub.offline.train import downscale_for
+from nerfhub.offline.data.dataset import load_dataset
+from nerfhub.offline.train import field
+from nerfhub.offline.train.pipeline import downscale_for
+from nerfhub.offline.train.presets import preset
+from nerfhub.offline.train.space import space_for
 
 ROOT = Path(__file__).resolve().parent.parent
 DATA = {

@@ -22,11 +22,11 @@ from pathlib import Path
 
 import numpy as np
 
-from nerfhub.offline.atlas import FeatureAtlas
-from nerfhub.offline.camera import Camera, look_at
-from nerfhub.offline.mesh import Mesh
-from nerfhub.offline.mlp import MLPWeights
-from nerfhub.offline.render import SceneRenderer
+from nerfhub.offline.data.camera import Camera, look_at
+from nerfhub.offline.render.reference import SceneRenderer
+from nerfhub.offline.scene.atlas import FeatureAtlas
+from nerfhub.offline.scene.mesh import Mesh
+from nerfhub.offline.scene.mlp import MLPWeights
 
 PATCH = 4  # texels per quad side
 

@@ -29,12 +29,12 @@ from dataclasses import replace
 from pathlib import Path
 
 from nerfhub.errors import InputError
-from nerfhub.offline.build import scene_work
-from nerfhub.offline.encode import baseline_knobs
-from nerfhub.offline.profile import _Context, _Spec, load_ground_truth, one_blas_thread
-from nerfhub.offline.quality import reference_images, sample_views
-from nerfhub.offline.representation import Representation
-from nerfhub.offline.search import SearchConfig, search_width
+from nerfhub.offline.encode.encoders import baseline_knobs
+from nerfhub.offline.profile.profiler import _Context, _Spec, load_ground_truth, one_blas_thread
+from nerfhub.offline.profile.quality import reference_images, sample_views
+from nerfhub.offline.profile.search import SearchConfig, search_width
+from nerfhub.offline.publish.build import scene_work
+from nerfhub.offline.scene.representation import Representation
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -30,7 +30,7 @@ from typing import Any
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 
-from nerfhub.offline import bench_e2e as e2e  # noqa: E402
+from nerfhub.offline.evaluate import e2e as e2e  # noqa: E402
 
 
 def _settles(text: str) -> list[int]:

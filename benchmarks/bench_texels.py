@@ -28,9 +28,9 @@ from pathlib import Path
 
 import numpy as np
 
-from nerfhub.offline.pixels import PixelSet
-from nerfhub.offline.presets import preset
-from nerfhub.offline.texture_train import (
+from nerfhub.offline.render.pixels import PixelSet
+from nerfhub.offline.train.presets import preset
+from nerfhub.offline.train.texels import (
     neighbour_table,
     smoothness,
     smoothness_grad,

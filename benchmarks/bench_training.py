@@ -23,7 +23,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from nerfhub.offline.training_figures import smf_table
+from nerfhub.offline.evaluate.training_figures import smf_table
 
 ROOT = Path(__file__).resolve().parent.parent
 DATA = {

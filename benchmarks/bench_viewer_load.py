@@ -36,7 +36,7 @@ from typing import Any
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 
-from nerfhub.offline import bench_e2e as e2e  # noqa: E402
+from nerfhub.offline.evaluate import e2e as e2e  # noqa: E402
 
 
 def _port() -> int:

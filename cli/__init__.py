@@ -1,16 +1,5 @@
-"""nerfhub: context-aware serving of MobileNeRF-style neural 3D scenes.
+"""The ``nerfhub`` console script: argument parsing and dispatch (cli/main.py)."""
 
-The import names map the repository's fixed top-level folders (see pyproject.toml):
-``nerfhub.offline`` (offline/), ``nerfhub.cache`` (cache/), ``nerfhub.server`` (server/).
-This root package holds only the console entry point and the error base; importing it
-never imports JAX, so a serving node starts lean.
-"""
+from nerfhub.cli.main import build_parser, main
 
-from importlib.metadata import PackageNotFoundError, version
-
-try:
-    __version__ = version("nerfhub")
-except PackageNotFoundError:  # running from a source tree that was never installed
-    __version__ = "0.0.0"
-
-__all__ = ["__version__"]
+__all__ = ["build_parser", "main"]

@@ -16,18 +16,18 @@ from typing import Any
 
 from nerfhub.atomic import atomic_directory
 from nerfhub.errors import InputError
-from nerfhub.offline.dataset import Frame, load_dataset
-from nerfhub.offline.progress import callback, progress_bar
+from nerfhub.offline.data.dataset import Frame, load_dataset
+from nerfhub.offline.runtime.progress import callback, progress_bar
 
 
 def default_home() -> Path:
-    from nerfhub.offline.jax_cache import home
+    from nerfhub.offline.runtime.jax_cache import home
 
     return home()
 
 
 def cmd_data_info(args: argparse.Namespace) -> int:
-    from nerfhub.offline.datainfo import describe, format_info
+    from nerfhub.offline.data.info import describe, format_info
 
     info = describe(load_dataset(args.data_dir, load_images=False))
     print(json.dumps(info, indent=2) if args.json else format_info(info))
@@ -37,7 +37,7 @@ def cmd_data_info(args: argparse.Namespace) -> int:
 def cmd_data_builtin(args: argparse.Namespace) -> int:
     from dataclasses import replace
 
-    from nerfhub.offline.builtin import BuiltinSceneConfig, write_builtin_scene
+    from nerfhub.offline.data.builtin import BuiltinSceneConfig, write_builtin_scene
 
     config = BuiltinSceneConfig()
     overrides = {
@@ -81,14 +81,14 @@ def cmd_demo(args: argparse.Namespace) -> int:
     CLI's ``demo`` then serves that store (see ``nerfhub.cli``)."""
     from nerfhub.cache.catalog import Catalogs
     from nerfhub.cache.store import BlobStore
-    from nerfhub.offline.build import profile_stored, scene_work
-    from nerfhub.offline.builtin import BuiltinSceneConfig, write_builtin_scene
-    from nerfhub.offline.datainfo import describe, format_info
-    from nerfhub.offline.presets import training_config
-    from nerfhub.offline.profile import ProfileConfig
-    from nerfhub.offline.search import SearchConfig
+    from nerfhub.offline.data.builtin import BuiltinSceneConfig, write_builtin_scene
+    from nerfhub.offline.data.info import describe, format_info
+    from nerfhub.offline.profile.profiler import ProfileConfig
+    from nerfhub.offline.profile.search import SearchConfig
+    from nerfhub.offline.publish.build import profile_stored, scene_work
     from nerfhub.offline.store_commands import _bars, _summary
-    from nerfhub.offline.train import format_report, train_scene
+    from nerfhub.offline.train.pipeline import format_report, train_scene
+    from nerfhub.offline.train.presets import training_config
 
     home = args.home if args.home is not None else default_home()
     name = demo_scene_name(args.data)
@@ -191,10 +191,10 @@ def _matching_downscale(data: Path, rep_frames: tuple[Frame, ...], split: str) -
 
 
 def cmd_render(args: argparse.Namespace) -> int:
-    from nerfhub.offline.images import write_png
-    from nerfhub.offline.metrics import score_set
-    from nerfhub.offline.render import SceneRenderer
-    from nerfhub.offline.representation import Representation
+    from nerfhub.offline.data.images import write_png
+    from nerfhub.offline.render.metrics import score_set
+    from nerfhub.offline.render.reference import SceneRenderer
+    from nerfhub.offline.scene.representation import Representation
 
     if args.score and args.data is None:
         raise InputError("--score needs --data DATA_DIR (the ground-truth images)")
@@ -205,7 +205,7 @@ def cmd_render(args: argparse.Namespace) -> int:
         rep = Representation.load(args.rep)
         source = str(args.rep)
     else:
-        from nerfhub.offline.stored import load_variant
+        from nerfhub.offline.publish.stored import load_variant
 
         if args.store is None or args.name is None:
             raise InputError("give --rep DIR, or --store STORE --name NAME [--variant ID]")
@@ -262,7 +262,7 @@ def cmd_render(args: argparse.Namespace) -> int:
 
 
 def cmd_export(args: argparse.Namespace) -> int:
-    from nerfhub.offline.representation import Representation
+    from nerfhub.offline.scene.representation import Representation
 
     rep = Representation.load(args.rep)
     out = rep.export_mobilenerf(args.out, width=args.width, bits=args.bits)
@@ -271,8 +271,8 @@ def cmd_export(args: argparse.Namespace) -> int:
 
 
 def cmd_train(args: argparse.Namespace) -> int:
-    from nerfhub.offline.presets import training_config
-    from nerfhub.offline.train import format_report, train_scene
+    from nerfhub.offline.train.pipeline import format_report, train_scene
+    from nerfhub.offline.train.presets import training_config
 
     config = training_config(
         args.preset or "default", args.overrides, seed=args.seed, baseline=not args.no_baseline

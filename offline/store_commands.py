@@ -10,12 +10,12 @@ from typing import Any
 
 from nerfhub.atomic import atomic_write_text
 from nerfhub.errors import InputError
-from nerfhub.offline.build import profile_stored, scene_work
 from nerfhub.offline.commands import _stage_bars
-from nerfhub.offline.distributed import Jobs, check_address
-from nerfhub.offline.profile import ProfileConfig
-from nerfhub.offline.progress import progress_bar
-from nerfhub.offline.search import SearchConfig
+from nerfhub.offline.profile.profiler import ProfileConfig
+from nerfhub.offline.profile.search import SearchConfig
+from nerfhub.offline.publish.build import profile_stored, scene_work
+from nerfhub.offline.runtime.distributed import Jobs, check_address
+from nerfhub.offline.runtime.progress import progress_bar
 
 
 def _profile_config(args: argparse.Namespace, seed: int) -> ProfileConfig:
@@ -131,8 +131,8 @@ def cmd_profile(args: argparse.Namespace) -> int:
 
 
 def cmd_build(args: argparse.Namespace) -> int:
-    from nerfhub.offline.presets import training_config
-    from nerfhub.offline.train import format_report, train_scene
+    from nerfhub.offline.train.pipeline import format_report, train_scene
+    from nerfhub.offline.train.presets import training_config
 
     config = training_config(
         args.preset or "default", args.overrides, seed=args.seed, baseline=not args.no_baseline

@@ -1,5 +1,5 @@
 """Suite-wide setup: one JAX compilation cache for the whole run, shared by the pytest-xdist
-workers and every ``nerfhub`` subprocess the tests start (offline/jax_cache.py).
+workers and every ``nerfhub`` subprocess the tests start (offline/runtime/jax_cache.py).
 
 It starts empty in each run (a fresh folder, removed at the end), so no test depends on
 an earlier run, and never touches the user's ``~/.cache/nerfhub``. Within a run the same
@@ -21,7 +21,7 @@ _OWNED = "_NERFHUB_TEST_JAX_CACHE_OWNER"
 def pytest_configure(config: pytest.Config) -> None:
     # the controller (or the only process) makes the folder; xdist workers, started after
     # this hook, inherit the environment
-    from nerfhub.offline.jax_cache import configure, is_off
+    from nerfhub.offline.runtime.jax_cache import configure, is_off
 
     if is_off():
         return

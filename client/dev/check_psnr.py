@@ -24,7 +24,7 @@ import numpy as np
 from PIL import Image
 from playwright.sync_api import sync_playwright
 
-from nerfhub.offline.bench_e2e import CHROMIUM_ARGS  # FACTS: SwiftShader flags
+from nerfhub.offline.evaluate.e2e import CHROMIUM_ARGS  # FACTS: SwiftShader flags
 
 
 def psnr(a: np.ndarray, b: np.ndarray) -> float:

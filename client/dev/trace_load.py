@@ -24,7 +24,7 @@ from typing import Any
 
 from playwright.sync_api import sync_playwright
 
-from nerfhub.offline import bench_e2e as e2e
+from nerfhub.offline.evaluate import e2e as e2e
 
 CATEGORIES = ["devtools.timeline", "blink.user_timing", "v8.execute", "gpu", "viz", "toplevel"]
 #: the top-level task events of a thread ("toplevel" category), nothing nested in them

@@ -193,7 +193,7 @@ function initialCamera(manifest, cameras) {
       throw new Error(`scale=${params.get('scale')}: expected an integer 1..8 (view= at k times its resolution)`);
     }
     const cam = fromRecord(rec);
-    // Camera.scaled(k) of offline/camera.py: every intrinsic times k, pixel edges kept.
+    // Camera.scaled(k) of offline/data/camera.py: every intrinsic times k, pixel edges kept.
     return {
       cam: { ...cam, fx: cam.fx * scale, fy: cam.fy * scale, cx: cam.cx * scale, cy: cam.cy * scale,
         width: cam.width * scale, height: cam.height * scale },

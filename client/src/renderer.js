@@ -1,5 +1,5 @@
 // The deferred MobileNeRF renderer, pixel for pixel the reference renderer
-// (offline/raster.py, offline/shading.py, offline/render.py; docs/formats.md,
+// (offline/render/raster.py, offline/render/shading.py, offline/render/reference.py; docs/formats.md,
 // "The reference renderer").
 //
 // Pass 1 rasterizes the mesh into a G-buffer 2x the canvas on each side (three colour

@@ -18,9 +18,9 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from nerfhub.offline.dataset import load_dataset
-from nerfhub.offline.mlp import MLPWeights, SlimmableMLP
-from nerfhub.offline.representation import Representation
+from nerfhub.offline.data.dataset import load_dataset
+from nerfhub.offline.scene.mlp import MLPWeights, SlimmableMLP
+from nerfhub.offline.scene.representation import Representation
 from tests.offline.scenes import quad, quadrant_atlas
 from tests.offline.training_fixtures import shared_small_training, small_overrides
 

@@ -1,4 +1,4 @@
-"""Training and profiling re-execute under jemalloc (``nerfhub.malloc``)."""
+"""Training and profiling re-execute under jemalloc (``nerfhub.cli.malloc``)."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from nerfhub.malloc import MALLOC_CONF, MARK, preload_env
+from nerfhub.cli.malloc import MALLOC_CONF, MARK, preload_env
 
 
 def test_heavy_commands_restart_under_jemalloc_once(tmp_path: Path) -> None:

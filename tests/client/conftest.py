@@ -18,10 +18,10 @@ import pytest
 
 from nerfhub.cache.catalog import Catalogs
 from nerfhub.cache.store import BlobStore
-from nerfhub.offline.bench_e2e import CHROMIUM, CHROMIUM_ARGS, serve
-from nerfhub.offline.build import profile_stored, scene_work
-from nerfhub.offline.profile import ProfileConfig
-from nerfhub.offline.search import SearchConfig
+from nerfhub.offline.evaluate.e2e import CHROMIUM, CHROMIUM_ARGS, serve
+from nerfhub.offline.profile.profiler import ProfileConfig
+from nerfhub.offline.profile.search import SearchConfig
+from nerfhub.offline.publish.build import profile_stored, scene_work
 from tests.offline.training_fixtures import copy_of_small_training
 
 PROFILE = ProfileConfig(search=SearchConfig(pop_size=20, max_generations=4), views=3, workers=1)

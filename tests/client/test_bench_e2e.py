@@ -13,7 +13,7 @@ from typing import Any
 
 import pytest
 
-from nerfhub.offline.bench_e2e import (
+from nerfhub.offline.evaluate.e2e import (
     FPS_GROUPS,
     MEASURED_DEVICE,
     Device,
@@ -362,7 +362,7 @@ def test_the_scene_crosses_the_throttled_network(browser: Any, server: str) -> N
     rate that gives the baseline's bytes 3 s, its blobs take at least that long, far above
     the loopback (0.3-0.75 s on a loaded CI machine: a fixed 0.5 Mbit/s gave a 73 kB
     baseline 1.2 s, too thin a margin)."""
-    from nerfhub.offline.bench_e2e import browser_load, get_json
+    from nerfhub.offline.evaluate.e2e import browser_load, get_json
 
     query = "scene=small&view=test:0&bench=off&variant=baseline"
     manifest = get_json(f"{server}/scenes/small?variant=baseline")
@@ -383,7 +383,7 @@ def test_a_load_reports_its_first_frame_or_the_viewers_error(browser: Any, serve
     manifest, timings), the same frame a load with the window captures at its end; a viewer
     error fails the load with the viewer's message, either way."""
     from nerfhub.errors import InputError
-    from nerfhub.offline.bench_e2e import browser_load
+    from nerfhub.offline.evaluate.e2e import browser_load
 
     query = "scene=small&view=test:0&bench=off&variant=baseline"
     quick = browser_load(browser, server, query, None, fps_window=False)

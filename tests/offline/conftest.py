@@ -12,7 +12,7 @@ import pytest
 from numpy.typing import NDArray
 from PIL import Image
 
-from nerfhub.offline.camera import look_at
+from nerfhub.offline.data.camera import look_at
 
 
 def save_png(path: Path, pixels: NDArray[np.uint8]) -> None:

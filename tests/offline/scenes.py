@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from nerfhub.offline.atlas import FeatureAtlas
-from nerfhub.offline.camera import Camera, look_at
-from nerfhub.offline.mesh import Mesh
-from nerfhub.offline.mlp import MLPWeights
+from nerfhub.offline.data.camera import Camera, look_at
+from nerfhub.offline.scene.atlas import FeatureAtlas
+from nerfhub.offline.scene.mesh import Mesh
+from nerfhub.offline.scene.mlp import MLPWeights
 
 SIZE = 16
 

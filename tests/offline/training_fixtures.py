@@ -7,8 +7,8 @@ from pathlib import Path
 
 import pytest
 
-from nerfhub.offline.builtin import BuiltinSceneConfig, write_builtin_scene
-from nerfhub.offline.presets import TrainConfig, preset
+from nerfhub.offline.data.builtin import BuiltinSceneConfig, write_builtin_scene
+from nerfhub.offline.train.presets import TrainConfig, preset
 
 SMALL_SCENE = BuiltinSceneConfig(size=40, n_train=10, n_val=1, n_test=8, supersample=2)
 
@@ -67,7 +67,7 @@ def shared_small_training(tmp_path_factory: pytest.TempPathFactory) -> tuple[Pat
     import fcntl
     import os
 
-    from nerfhub.offline.train import train_scene
+    from nerfhub.offline.train.pipeline import train_scene
 
     base = tmp_path_factory.getbasetemp()
     if os.environ.get("PYTEST_XDIST_WORKER"):

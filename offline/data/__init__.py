@@ -1,0 +1,1 @@
+"""Datasets (stage 0): cameras, the Blender and LLFF layouts, the built-in scene, images."""

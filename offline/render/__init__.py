@@ -1,0 +1,1 @@
+"""The reference renderer: rasterization, deferred shading, training pixels, PSNR/SSIM."""

@@ -1,0 +1,1 @@
+"""Where offline work runs: Dask or local processes, JAX's compilation cache, progress bars."""

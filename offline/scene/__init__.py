@@ -1,0 +1,1 @@
+"""The representation every stage passes: mesh, feature atlas, slimmable MLP, folder format."""

@@ -1,0 +1,1 @@
+"""Proactive training (paper §3.1): grid field, surface, texels, slimmable MLP, SMF."""

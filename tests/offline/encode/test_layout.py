@@ -1,0 +1,123 @@
+"""Implicit texel addressing (``qt`` 0, offline/encode/layout.py): a geometry blob without texture
+coordinates whose decoded triangle k samples texel k of an atlas written in that order."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from nerfhub.errors import InputError
+from nerfhub.offline.encode.encoders import (
+    Knobs,
+    baseline_knobs,
+    decode_geometry,
+    decode_png,
+    decoded_representation,
+    encode_geometry,
+    encode_variant,
+    knob_values,
+)
+from nerfhub.offline.encode.layout import (
+    decode_positions,
+    draco_order,
+    encode_positions,
+    face_texels,
+    implicit_atlas,
+)
+from nerfhub.offline.render.metrics import psnr
+from nerfhub.offline.render.reference import SceneRenderer
+from nerfhub.offline.scene.atlas import FeatureAtlas
+from nerfhub.offline.scene.mlp import MLPWeights, SlimmableMLP
+from nerfhub.offline.scene.representation import Representation
+from nerfhub.offline.train.surface import texel_atlas
+from tests.offline.encode.test_encoders import sphere_mesh
+from tests.offline.scenes import head_on_camera
+
+
+def one_texel_scene(seed: int = 0) -> Representation:
+    """A cube-sphere with one texel per triangle (as every preset bakes) and random
+    features: any texel given to the wrong triangle shows."""
+    sphere = sphere_mesh(n=6)
+    tm = texel_atlas(sphere.vertices, sphere.faces, cell=1)
+    rng = np.random.default_rng(seed)
+    f = rng.integers(1, 256, (tm.atlas_height, tm.atlas_width, 8), dtype=np.uint8)
+    atlas = FeatureAtlas(feat0=f[..., :4].copy(), feat1=f[..., 4:].copy())
+    return Representation(
+        scene_type="synthetic",
+        mesh=tm.mesh,
+        atlas=atlas,
+        mlp=SlimmableMLP(MLPWeights.random(16, seed=1), (16,)),
+    )
+
+
+def render(rep: Representation, width: int = 16, bits: int = 8) -> np.ndarray:
+    cam = head_on_camera(size=64, distance=2.5)
+    return SceneRenderer.for_variant(rep, width=width, bits=bits).render(cam).rgb
+
+
+def client_view(rep: Representation, knobs: Knobs) -> Representation:
+    """What a browser decodes from the variant's bytes (the atlas size gives qt 0's UVs)."""
+    blobs = encode_variant(rep, knobs)
+    atlas = FeatureAtlas(decode_png(blobs["feat0"]), decode_png(blobs["feat1"]))
+    mesh = decode_geometry(blobs["geometry"], (atlas.width, atlas.height))
+    return Representation(scene_type=rep.scene_type, mesh=mesh, atlas=atlas, mlp=rep.mlp)
+
+
+def test_qt_0_is_a_knob_value_beyond_table_1() -> None:
+    assert knob_values("qt") == (0, 10, 11, 12, 13, 14)
+    k = Knobs.from_id("w16-bd4-cf5-cs1-pl9-qp11-qt0-dl6")
+    assert k.implicit
+    assert k.layout == 1
+    assert Knobs.from_id(k.id) == k
+    assert Knobs.from_dict(16, {**k.as_dict(), "draco_cl": 0}).layout == 0
+    assert baseline_knobs(16).layout == -1  # MobileNeRF's format keeps its UVs
+    for bad in (1, 9):
+        with pytest.raises(InputError, match="qt"):
+            Knobs.from_dict(16, {**k.as_dict(), "qt": bad})
+
+
+def test_draco_order_is_one_to_one_and_the_same_for_every_qp() -> None:
+    rep = one_texel_scene()
+    for level in (0, 6):
+        order = draco_order(rep.mesh, level)
+        assert sorted(order.tolist()) == list(range(rep.mesh.n_faces))
+        _, faces14 = decode_positions(encode_positions(rep.mesh, 14, level))
+        for qp in (8, 11):
+            _, faces = decode_positions(encode_positions(rep.mesh, qp, level))
+            np.testing.assert_array_equal(faces, faces14)
+
+
+def test_the_client_sees_the_trained_texels_on_the_trained_triangles() -> None:
+    rep = one_texel_scene()
+    reference = render(rep)
+    for level in (0, 6):
+        k = Knobs(16, 8, 10, 0, 9, 14, 0, level)
+        seen = client_view(rep, k)
+        assert psnr(render(seen), reference) >= 45.0  # only the positions are quantized
+        # what profiling renders for qt 0 is the client's image (up to pixels on edges,
+        # where the decoder's rotated vertex order can give the pixel to the neighbour)
+        assert psnr(render(decoded_representation(rep, k)), render(seen)) >= 50.0
+    # a wrong order would scramble the texels: the test can fail
+    k = Knobs(16, 8, 10, 0, 9, 14, 0, 6)
+    blobs = encode_variant(rep, k)
+    atlas = FeatureAtlas(decode_png(blobs["feat0"]), decode_png(blobs["feat1"]))
+    wrong = implicit_atlas(rep.atlas, rep.mesh, draco_order(rep.mesh, 0))
+    assert not np.array_equal(atlas.feat0, wrong.feat0)
+
+
+def test_implicit_geometry_is_smaller_at_every_qp() -> None:
+    rep = one_texel_scene()
+    for qp in (8, 14):
+        assert len(encode_geometry(rep.mesh, qp, 0, 6)) < len(encode_geometry(rep.mesh, qp, 10, 6))
+
+
+def test_qt_0_needs_the_atlas_size_and_one_texel_per_triangle() -> None:
+    rep = one_texel_scene()
+    data = encode_geometry(rep.mesh, 11, 0, 6)
+    with pytest.raises(InputError, match="atlas size"):
+        decode_geometry(data)
+    assert decode_geometry(data, (rep.atlas.width, rep.atlas.height)).n_faces == rep.mesh.n_faces
+    sphere = sphere_mesh(n=3)
+    cells = texel_atlas(sphere.vertices, sphere.faces, cell=2)
+    with pytest.raises(InputError, match="one texel per triangle"):
+        face_texels(cells.mesh, cells.atlas_width, cells.atlas_height)
