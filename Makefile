@@ -58,18 +58,11 @@ bench-server: setup
 	scripts/bench-setup.sh
 	$(VENV)/python benchmarks/bench_server.py
 
-# The end-to-end evaluation (issue 7) serves stores built by `nerfhub build` at the default
-# preset into benchmarks/stores/ (once, resumed if interrupted; alone on 2 cores lego takes
-# ~11 min, fern ~32, the built-in scene ~1, 2026-12-20) and drives Chromium:
-# docs/results/e2e.md. The stores build two at a time, fern (the longest) first: training
-# leaves ~20 % of the 2 cores idle, and lego and the built-in scene fit beside fern's
-# training (the three in 36.3 min against 43.2 one after another, the same catalogs).
-# Fern is the critical path (beside lego its training took 19.1 min, then its profile 12.1 min
-# alone at ~1.9 cores, its catalog 33.0 min into a 54.3-min `make bench`, 2026-12-21; 24.5,
-# 13.9, 40.2 and 61.6 min on the slower VM of the session before). Building lego at `nice -n 10` beside it was tried
-# (2026-12-21, in a run disturbed by other work): fern's field 754 → 631 s, lego's training
-# 12 → 50 min and its catalog 5.7 min after fern's; no clean gain shown, so the side stores
-# build at the same priority.
+# The end-to-end evaluation serves stores built by `nerfhub build` at the default preset
+# into benchmarks/stores/ (once, resumed if interrupted) and drives Chromium; the report is
+# docs/results/e2e.md, with the time of each phase. The stores build two at a time, fern
+# (the longest, the critical path) first: training leaves part of two cores idle, and lego
+# and the built-in scene fit beside fern's; the catalogs are the same as one after another.
 SHARED := ../shared/data
 STORES := benchmarks/stores
 E2E_OUT := benchmarks/results/e2e
@@ -99,8 +92,8 @@ bench-e2e: bench-stores
 	mkdir -p docs/results
 	cp $(E2E_OUT)/e2e.md $(E2E_OUT)/*.png docs/results/
 
-# `make bench` is the end-to-end report (issue 7: from scratch, stores included);
-# `make bench-all` runs every benchmark (several hours on 2 cores)
+# `make bench` is the end-to-end report (from scratch, stores included);
+# `make bench-all` runs every benchmark (hours on a few cores)
 bench: bench-e2e
 
 bench-all: bench-renderer bench-training bench-texels bench-field bench-profile bench-negotiation bench-server bench-e2e

@@ -5,29 +5,22 @@ Run: ``.venv/bin/python benchmarks/bench_e2e_ab.py --store STORE --scene NAME
 [--flags=--disable-gpu-compositing | --client-dir OLD/client] [--rounds 4] [--reps 2]
 [--networks paper]``
 
-Runs ``nerfhub bench e2e --store STORE --scene NAME --networks NETWORKS --reps REPS`` once
-as it is (``e2e.CHROMIUM_ARGS``, the checkout's viewer) and once changed — ``--flags``
-added to Chromium's arguments, and/or the server serving ``--client-dir``'s viewer (a
-``client/`` folder with its ``node_modules``, e.g. a ``git worktree`` of another commit) —
-alternating, for ``--rounds`` rounds (each run its own output folder in a temporary
-directory). Per run it
-prints the wall time, the whole machine's busy CPU seconds (``/proc/stat``: Chromium's
-processes, the harness and the server; run it with nothing else on the machine), the
-scene's headline latency reduction at the first network, and this browser's smoothness
-benchmark (fps per width); then the medians of each side and their ratios. The e2e is
-CPU-bound on 2 cores (88 % busy in ``make bench``), so its CPU is what bounds its time.
-
-Measured 2026-12-21 on lego (the bench store of 8a0f845, ``--networks paper --reps 2``,
-four rounds, 2 cores, nothing else running): ``--disable-gpu-compositing`` CPU 225 / 217 /
-209 s against 235 / 220 / 221 s (−3.5 %), wall −3 %, the headline 62.3 / 62.0 / 55.5 / 60.3 %
-against 56.4 / 57.3 / 59.7 / 55.3 %, but this browser's w16 benchmark 6.5 / 7.3 fps against
-7.0 / 9.1: it changes the measured device; not adopted (docs/results/e2e.md).
+Runs the end-to-end benchmark (``run_e2e``, as ``nerfhub bench e2e --store STORE --scene
+NAME --networks NETWORKS --reps REPS``) once as it is (``CHROMIUM_ARGS``, the checkout's
+viewer) and once changed — ``--flags`` added to Chromium's arguments, and/or the server
+serving ``--client-dir``'s viewer (a ``client/`` folder with its ``node_modules``, e.g. a
+``git worktree`` of another commit) — alternating, for ``--rounds`` rounds (each run its
+own output folder in a temporary directory). Per run it prints the wall time, the whole
+machine's busy CPU seconds (``/proc/stat``: Chromium's processes, the harness and the
+server; run it with nothing else on the machine), the scene's headline latency reduction
+at the first network, and this browser's smoothness benchmark (fps per width); then the
+medians of each side and their ratios. The e2e is CPU-bound on a small machine, so its CPU
+is what bounds its time. Results of earlier comparisons: docs/results/e2e.md.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import shlex
 import statistics
 import sys
@@ -39,7 +32,9 @@ from typing import Any
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 
-from nerfhub.offline.evaluate import e2e as e2e  # noqa: E402
+from nerfhub.offline.evaluate.e2e.config import CHROMIUM_ARGS, E2EConfig  # noqa: E402
+from nerfhub.offline.evaluate.e2e.run import run_e2e  # noqa: E402
+from nerfhub.offline.runtime.jax_cache import configure  # noqa: E402
 
 
 def busy_seconds() -> float:
@@ -53,35 +48,33 @@ def busy_seconds() -> float:
 def one_run(
     args: argparse.Namespace, extra: list[str], client: Path | None, out: Path
 ) -> dict[str, Any]:
-    from nerfhub.cli import main as nerfhub
-
-    base = list(e2e.CHROMIUM_ARGS)
-    e2e.CHROMIUM_ARGS[:] = base + extra
-    e2e.SERVE_ARGS[:] = ["--client-dir", str(client)] if client else []
-    try:
-        b0, t0 = busy_seconds(), time.monotonic()
-        rc = nerfhub(
-            [
-                "bench", "e2e", "--out", str(out), "--store", str(args.store),
-                "--scene", args.scene, "--networks", args.networks, "--reps", str(args.reps),
-            ]
-        )  # fmt: skip
-        wall, cpu = time.monotonic() - t0, busy_seconds() - b0
-    finally:
-        e2e.CHROMIUM_ARGS[:] = base
-        e2e.SERVE_ARGS[:] = []
-    if rc != 0:
-        raise SystemExit(f"nerfhub bench e2e exited {rc} with {extra} {client or ''}")
-    doc = json.loads((out / "e2e.json").read_text())
-    nets = doc["headline"][args.scene]
-    first = next(iter(nets))
-    bench = doc["scenes"][0].get("benchmark_here") or {}
+    changed = [*extra, *(["--client-dir", str(client)] if client else [])]
+    config = E2EConfig.from_options(
+        out=out,
+        stores=[args.store],
+        scenes=[args.scene],
+        reps=args.reps,
+        networks=args.networks,
+        serve_args=["--client-dir", str(client)] if client else [],
+        chromium_args=[*CHROMIUM_ARGS, *extra],
+        command=shlex.join(["benchmarks/bench_e2e_ab.py", *changed]),
+    )
+    configure()  # the training figures compile with JAX, as under ``nerfhub bench e2e``
+    b0, t0 = busy_seconds(), time.monotonic()
+    report = run_e2e(config)
+    wall, cpu = time.monotonic() - t0, busy_seconds() - b0
+    heads = report.headline[args.scene]
+    first = next(iter(heads))
+    reduction = heads[first].latency_reduction
+    if reduction is None:
+        raise SystemExit(f"no latency reduction at {first} with {changed}")
+    bench = report.scenes[0].benchmark_here or {}
     fps = (bench.get("report") or {}).get("fps") or {}
     return {
         "wall_s": wall,
         "cpu_s": cpu,
         "network": first,
-        "reduction": float(nets[first]["latency_reduction"]),
+        "reduction": float(reduction),
         "fps": {int(w): float(f) for w, f in fps.items()},
     }
 

@@ -1,4 +1,4 @@
-"""Field training (stage 1), side by side in one run (issue 7's hour).
+"""Field training (stage 1), two forms side by side in one run.
 
 Run: ``.venv/bin/python benchmarks/bench_field.py [--scene lego] [--compare adam]
 [--coarse-steps 200] [--fine-steps 300] [--out benchmarks/results/field-adam-lego.json]``.
@@ -10,19 +10,12 @@ rendered, 0.5 voxel apart whatever the training spacing) and the active fraction
 - ``--compare adam``: forced dense (every node trained every step, as before the active
   sets) against forced sparse (``field.ActiveSet``: the nodes a sample can reach, lazy
   Adam). The build itself picks the form per occupancy refresh (``field.DENSE_FROM``).
-  Measured (2026-12-17, 2 shared cores, lego, 200 + 300 steps, the then-new code against
-  the then-old dense one): 250 s dense, 157 s sparse, 20.806 / 20.804 dB.
 - ``--compare spacing``: samples 0.5 voxel apart against 1 voxel (``step_voxels``; the
   default preset trains forward-facing scenes at 1, ``TrainConfig.forward_step_voxels``).
-  Measured (2026-12-17, fern, 150 + 400 steps): 621 s / 379 s, training PSNR 25.04 /
-  25.04 dB, test PSNR 21.29 / 21.37 dB; lego, 200 + 600 steps: 225 s / 146 s, training
-  PSNR 22.98 / 23.07 dB, test PSNR (25 views) 23.815 / 23.823 dB, so the default preset
-  samples synthetic scenes one voxel apart too.
 
-The test PSNRs above were rendered with σ and RGB interpolated themselves; since 2026-12-19
-the field is rendered as it trains (softplus and sigmoid after the interpolation), which
-scores lego's default field 29.0 dB where the old render gave 24.9: compare figures of one
-render only.
+The figures of both comparisons, with their commands, are in docs/training.md § Stages.
+The field is rendered as it trains (softplus and sigmoid after the interpolation): compare
+only figures of the same render.
 """
 
 from __future__ import annotations

@@ -5,7 +5,7 @@ Prints median / p99 µs per decision over a grid of contexts (every tolerance an
 bucket, with and without Save-Data and network hints, with and without a LUT, a few
 pinned ids) and writes ``benchmarks/results/negotiation.json``.
 
-The catalog has the shape of a real one (DESIGN §3, docs/formats.md § Store and catalog)
+The catalog has the shape of a real one (docs/formats.md § Store and catalog)
 and passes ``validate_catalog``: widths 16/32/48/64, 60 Pareto variants each (size and
 PSNR rising together, distinct knobs, four blobs each), a baseline at width 16.
 """
@@ -25,7 +25,8 @@ import timeit
 from pathlib import Path
 from typing import Any, cast
 
-from nerfhub.cache.schema import CATALOG_SCHEMA, KNOB_RANGES, Knobs, validate_catalog, variant_id
+from nerfhub.cache.knobs import BASELINE_ENCODING, KNOB_RANGES, KnobRecord, Knobs
+from nerfhub.cache.schema import CATALOG_SCHEMA, validate_catalog
 from nerfhub.server.context import FPS_BUCKETS, TOLERANCE_BUCKETS_DB, Context, parse_context
 from nerfhub.server.negotiate import negotiate, prepare
 
@@ -47,12 +48,12 @@ def _blob(label: str, size: int, media_type: str) -> dict[str, Any]:
     }
 
 
-def _variant(width: int, knobs: Knobs, rank: int, vid: str | None = None) -> dict[str, Any]:
+def _variant(width: int, knobs: KnobRecord, rank: int, vid: str | None = None) -> dict[str, Any]:
     # Size and quality both rise with rank: a Pareto front, sorted by size.
     geometry = 150_000 + 4_000 * rank
     feat = 600_000 + 45_000 * rank + 20 * width
     mlp = 40 * width * width
-    vid = vid or variant_id(width, knobs)
+    vid = vid or Knobs.from_dict(width, knobs).id
     blobs = {
         "geometry": _blob(f"{vid}/g", geometry, "application/vnd.google.draco"),
         "feat0": _blob(f"{vid}/0", feat, "image/png"),
@@ -77,10 +78,11 @@ def make_catalog() -> dict[str, Any]:
     names = list(KNOB_RANGES)
     grid = itertools.product(*(range(lo, hi + 1) for lo, hi in KNOB_RANGES.values()))
     combos = [
-        cast(Knobs, dict(zip(names, c, strict=True))) for c in itertools.islice(grid, 0, None, 97)
+        cast(KnobRecord, dict(zip(names, c, strict=True)))
+        for c in itertools.islice(grid, 0, None, 97)
     ]
     variants = {str(w): [_variant(w, combos[r], r) for r in range(PER_WIDTH)] for w in WIDTHS}
-    base = Knobs(bd=8, cf=10, cs=0, png_cl=9, qp=14, qt=14, draco_cl=6)
+    base = cast(KnobRecord, dict(BASELINE_ENCODING))
     return {
         "schema": CATALOG_SCHEMA,
         "name": "bench",

@@ -1,4 +1,4 @@
-"""Where one width's cold NSGA-II search spends its time (issue #7's hour: profiling).
+"""Where one width's cold NSGA-II search spends its time.
 
 Run: ``.venv/bin/python benchmarks/bench_search.py --store STORE --name NAME [--width 64]
 [--generations 4] [--views 10] [--polish-slack 0.1] [--top 30]`` on a scene of STORE that
@@ -8,12 +8,7 @@ It scores the baseline as ``nerfhub profile`` does (for the hypervolume's refere
 size), then runs ``search_width`` on a fresh memo and G-buffer folder under cProfile, and
 prints the wall time, the counts (configurations, rasterized meshes, quality scores) and
 the costliest functions by own time and by cumulative time. Nothing is written outside a
-temporary folder, which is removed at the end.
-
-Measured 2026-12-17 on fern (bench store of 0a3216e, 272,784 triangles), width 64, 4
-generations, 2 cores, nothing else running: 467 s before and 382 s after a generation's
-Draco encodes moved into threads beside its PNGs and pass 1's meshes were decoded two at a
-time; the polish step in that 382 s: 18.5 s.
+temporary folder, which is removed at the end. Figures: docs/profiling.md § The search.
 """
 
 from __future__ import annotations
@@ -28,8 +23,8 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
+from nerfhub.cache.knobs import baseline_knobs
 from nerfhub.errors import InputError
-from nerfhub.offline.encode.encoders import baseline_knobs
 from nerfhub.offline.profile.profiler import _Context, _Spec, load_ground_truth, one_blas_thread
 from nerfhub.offline.profile.quality import reference_images, sample_views
 from nerfhub.offline.profile.search import SearchConfig, search_width

@@ -11,12 +11,8 @@ then per side the medians of the part before the first frame (manifest + downloa
 decode: what a simulated device keeps of this browser's load) and the reduction that part
 gives against the baseline's.
 
-Measured 2026-12-21 on lego (the bench store of cb1abc6, paper-equivalent 10.05 Mbit/s /
-10 ms, 6 loads each, 2 cores, nothing else running): loaded at once (``settle=0``, the
-request 550-850 ms after the navigation) nerfhub 655 ms, the baseline 1360; settled at 1100
-556 / 1296; at 1300 492 / 1292 (``e2e.SETTLE_MS``). The page's start-up (the Draco
-decoder's compile, the GPU process's first frames, the new tab's initial document torn
-down 1 s after the commit: a 70 ms compositor stop in SwiftShader) fell into the load.
+``nerfhub bench e2e`` loads at ``SETTLE_MS``; the measurements that chose it are in
+docs/results/e2e.md.
 """
 
 from __future__ import annotations
@@ -25,12 +21,14 @@ import argparse
 import statistics
 import sys
 from pathlib import Path
-from typing import Any
 
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 
-from nerfhub.offline.evaluate import e2e as e2e  # noqa: E402
+from nerfhub.offline.evaluate.e2e.browser import browser_load, chromium  # noqa: E402
+from nerfhub.offline.evaluate.e2e.config import SETTLE_MS, network_arg  # noqa: E402
+from nerfhub.offline.evaluate.e2e.loads import PageLoad  # noqa: E402
+from nerfhub.offline.evaluate.e2e.servers import serve  # noqa: E402
 
 
 def _settles(text: str) -> list[int]:
@@ -43,8 +41,8 @@ def _settles(text: str) -> list[int]:
     return values
 
 
-def _pre(load: dict[str, Any]) -> float:
-    return float(load["latency_ms"]) - float(load["parts"]["render_ms"])
+def _pre(load: PageLoad) -> float:
+    return load.latency_ms - load.parts["render_ms"]
 
 
 def main() -> int:
@@ -53,17 +51,15 @@ def main() -> int:
     )
     ap.add_argument("--store", required=True, type=Path, help="a store with the scene")
     ap.add_argument("--scene", required=True)
-    ap.add_argument("--settle", type=_settles, default=[0, e2e.SETTLE_MS])
+    ap.add_argument("--settle", type=_settles, default=[0, SETTLE_MS])
     ap.add_argument("--reps", type=int, default=6)
-    ap.add_argument("--network", type=e2e.network_arg, default=(10.05, 10.0), help="MBPS/RTT_MS")
+    ap.add_argument("--network", type=network_arg, default=(10.05, 10.0), help="MBPS/RTT_MS")
     ap.add_argument("--device", default="sim-laptop-gpu")
     args = ap.parse_args()
     if not (args.store / "catalogs").is_dir():
         ap.error(f"--store {args.store}: no catalogs/ folder (build one with `nerfhub build`)")
     if args.reps < 1:
         ap.error("--reps: at least 1")
-    from playwright.sync_api import sync_playwright
-
     base_q = f"scene={args.scene}&view=test:0&bench=off"
     sides = [
         (f"{kind} settle={ms}", f"{base_q}&settle={ms}&{extra}")
@@ -73,25 +69,21 @@ def main() -> int:
             ("baseline", "variant=baseline"),
         )
     ]
-    got: dict[str, list[dict[str, Any]]] = {name: [] for name, _ in sides}
-    with (
-        e2e.serve(args.store, Path("/dev/null")) as base,
-        sync_playwright() as pw,
-    ):
-        browser = pw.chromium.launch(executable_path=str(e2e.CHROMIUM), args=e2e.CHROMIUM_ARGS)
-        e2e.browser_load(browser, base, sides[0][1], args.network, fps_window=False)  # warm
+    got: dict[str, list[PageLoad]] = {name: [] for name, _ in sides}
+    with serve(args.store, Path("/dev/null")) as base, chromium() as browser:
+        browser_load(browser, base, sides[0][1], args.network, fps_window=False)  # warm
         for rep in range(args.reps):
             k = rep % len(sides)
             for name, query in sides[k:] + sides[:k]:
-                load = e2e.browser_load(browser, base, query, args.network, fps_window=False)
+                load = browser_load(browser, base, query, args.network, fps_window=False)
                 got[name].append(load)
-                parts = ", ".join(f"{p} {v:.0f}" for p, v in load["parts"].items())
-                print(f"{name:24s} rep {rep}: {load['latency_ms']:6.0f} ms ({parts})", flush=True)
+                parts = ", ".join(f"{p} {v:.0f}" for p, v in load.parts.items())
+                print(f"{name:24s} rep {rep}: {load.latency_ms:6.0f} ms ({parts})", flush=True)
     print("\nmedian before the first frame (manifest + download + decode), ms:")
     for ms in args.settle:
         n = statistics.median(_pre(x) for x in got[f"nerfhub settle={ms}"])
         b = statistics.median(_pre(x) for x in got[f"baseline settle={ms}"])
-        m = statistics.median(x["parts"]["manifest_ms"] for x in got[f"nerfhub settle={ms}"])
+        m = statistics.median(x.parts["manifest_ms"] for x in got[f"nerfhub settle={ms}"])
         print(
             f"  settle={ms:5d}: nerfhub {n:6.0f}  baseline {b:6.0f}  reduction "
             f"{1 - n / b:6.1%}  (nerfhub's manifest {m:.0f} ms)"

@@ -9,8 +9,8 @@ texels, one per triangle): triangles of a triangulated grid, each texel's neighb
 ≤ 3 triangles sharing an edge with it, texel ids shuffled as marching cubes and the atlas
 packing leave them (no locality). Timed side by side in one process:
 
-- ``autodiff``: ``jax.grad(texture_train.smoothness)`` (a scatter-add of every pair);
-- ``written``: ``texture_train.smoothness_grad`` from computed features (gathers only);
+- ``autodiff``: ``jax.grad(texels.smoothness)`` (a scatter-add of every pair);
+- ``written``: ``texels.smoothness_grad`` from computed features (gathers only);
 - ``step prior`` / ``step none``: ``train_texels`` at width 64 on a random pixel set (8192
   pixels a step, 2×2 supersampled), with the prior (``smooth_weight`` 0.3) and without.
 """

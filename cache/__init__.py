@@ -1,1 +1,2 @@
-"""Content-addressed blob store, scene catalog and the diskcache edge cache (issue 4/5)."""
+"""The store, shared by the offline side and the server: content-addressed blobs, scene
+catalogs and their schema, the knobs, and the smoothness LUT (docs/formats.md)."""

@@ -1,4 +1,6 @@
-"""Per-scene catalogs: a document stored as a blob, named through a small ref file (DESIGN §3).
+"""Per-scene catalogs: a document stored as a blob, named through a small ref file.
+
+The format is docs/formats.md § Store and catalog.
 
 The catalog document (its schema lives in :mod:`nerfhub.cache.schema`) is serialized
 canonically and put in the :class:`~nerfhub.cache.store.BlobStore` like any other blob, so
@@ -23,9 +25,7 @@ from __future__ import annotations
 
 import contextlib
 import enum
-import fcntl
 import json
-import os
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
 from datetime import UTC, datetime
@@ -33,6 +33,7 @@ from pathlib import Path
 from typing import Final
 
 from nerfhub.atomic import _fsync_dir, atomic_write_text
+from nerfhub.cache.locking import exclusive_lock
 from nerfhub.cache.schema import (
     CATALOG_SCHEMA,
     BlobRef,
@@ -297,21 +298,11 @@ class Catalogs:
                 self.store.root, f"catalog ref {ref.name!r}", exc
             ) from exc
 
-    @contextlib.contextmanager
-    def _locked(self, name: str) -> Iterator[None]:
+    def _locked(self, name: str) -> contextlib.AbstractContextManager[None]:
         """Hold the exclusive flock of ``name`` (released on close, or when the holder dies)."""
-        try:
-            self.root.mkdir(parents=True, exist_ok=True)
-            fd = os.open(self.root / f"{name}.lock", os.O_RDWR | os.O_CREAT, 0o644)
-        except OSError as exc:
-            raise StoreWriteError.from_os_error(
-                self.store.root, f"the lock of catalog {name!r}", exc
-            ) from exc
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX)
-            yield
-        finally:
-            os.close(fd)
+        return exclusive_lock(
+            self.root / f"{name}.lock", root=self.store.root, what=f"the lock of catalog {name!r}"
+        )
 
 
 def _check_expect(name: str, current: _Ref | None, expect: str | _Any | None) -> None:

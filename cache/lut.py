@@ -3,8 +3,8 @@
 The paper reduces the design space by fixing the MLP width to the *critical width*, the
 largest width a device still renders at the target frame rate. Which width that is depends
 on the device and the scene type (paper Fig. 3, 21), so the server keeps a table per
-(device class, scene type) built from the browser client's benchmark reports (DESIGN §1
-step 4, §3 "LUT"). One report is one client's run::
+(device class, scene type) built from the browser client's benchmark reports
+(docs/formats.md § Smoothness LUT). One report is one client's run::
 
     {"device_class": "pixel-7", "scene_type": "synthetic",
      "fps": {"16": 88.1, "32": 61.0, "48": 44.9, "64": 33.2},
@@ -31,10 +31,10 @@ reports are rejected until an operator removes the file.
 A device class nobody has benchmarked has no table; negotiation then falls back to the
 narrowest width (the fastest) and asks the client to benchmark. :data:`SEED_FPS_16` and
 :func:`seed_fps` give the frame rate assumed for such a device where a number is needed
-(the first-frame term of the latency estimate): the slowest device measured for this
-project, software WebGL (SwiftShader) on 2 CPU cores at 200×200, which rendered widths
-16/32/48/64 at 28/11/7/4 fps (docs FACTS). ``seed_fps(w) = 28·(16/w)^1.4`` fits those
-four points (28/10.6/6.0/4.0) and extends to other widths.
+(the first-frame term of the latency estimate): a power law fitted to the slowest device
+measured, software WebGL on a few CPU cores (docs/facts.md § Headless Chromium and
+SwiftShader, "A slow device class"), ``seed_fps(w) = SEED_FPS_16·(16/w)^1.4``, which
+extends to other widths.
 
 Standard library only (the lean server imports this).
 """
@@ -42,14 +42,12 @@ Standard library only (the lean server imports this).
 from __future__ import annotations
 
 import contextlib
-import fcntl
 import json
 import math
-import os
 import re
 import statistics
 import time
-from collections.abc import Callable, Iterable, Iterator, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
@@ -57,9 +55,11 @@ from types import MappingProxyType
 from typing import NoReturn
 
 from nerfhub.atomic import atomic_write_text
+from nerfhub.cache.locking import exclusive_lock
 from nerfhub.cache.schema import SCENE_TYPES
 from nerfhub.cache.store import StoreWriteError
-from nerfhub.errors import InputError, NerfhubError
+from nerfhub.cache.validate import JSONPathError, JSONRules
+from nerfhub.errors import NerfhubError
 
 __all__ = [
     "DEVICE_CLASS_RULE",
@@ -111,12 +111,18 @@ _PLAIN_KEY = re.compile(r"[A-Za-z0-9_-]{1,40}", re.ASCII)
 _REPORT_KEYS = ("device_class", "scene_type", "fps", "duration_s", "canvas", "user_agent")
 
 
-class LUTError(InputError):
+class LUTError(JSONPathError):
     """A benchmark report (or device class) that does not match the rules; ``path`` is at fault."""
 
-    def __init__(self, message: str, *, path: str = "") -> None:
-        super().__init__(message)
-        self.path = path
+
+# a report comes from any browser: its values are quoted in ASCII, and cut shorter
+_RULES = JSONRules(LUTError, "report", quote=ascii, limit=40)
+_show = _RULES.show
+_kind = _RULES.kind
+
+
+def _fail(path: str, problem: str) -> NoReturn:
+    _RULES.fail(path, problem)
 
 
 class LUTCorrupt(NerfhubError):  # noqa: N818 (names what happened)
@@ -337,20 +343,12 @@ class LUTStore:
                 self.root, f"the LUT of device class {device_class!r}", exc
             ) from exc
 
-    @contextlib.contextmanager
-    def _locked(self, device_class: str) -> Iterator[None]:
-        try:
-            self.dir.mkdir(parents=True, exist_ok=True)
-            fd = os.open(self.dir / f"{device_class}.lock", os.O_RDWR | os.O_CREAT, 0o644)
-        except OSError as exc:
-            raise StoreWriteError.from_os_error(
-                self.root, f"the LUT lock of device class {device_class!r}", exc
-            ) from exc
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX)
-            yield
-        finally:
-            os.close(fd)
+    def _locked(self, device_class: str) -> contextlib.AbstractContextManager[None]:
+        return exclusive_lock(
+            self.dir / f"{device_class}.lock",
+            root=self.root,
+            what=f"the LUT lock of device class {device_class!r}",
+        )
 
 
 # -- the median table and the outlier rule ----------------------------------------------------
@@ -483,33 +481,8 @@ def _label(value: object, path: str) -> str:
     return value
 
 
-def _fail(path: str, problem: str) -> NoReturn:
-    raise LUTError(f"{path or 'report'}: {problem}", path=path)
-
-
-def _show(value: object) -> str:
-    text = ascii(value)
-    return text if len(text) <= 40 else text[:37] + "..."
-
-
 def _show_key(key: object) -> str:
     """A key as it goes into a JSON path: bare when harmless, escaped and cut otherwise."""
     if isinstance(key, str) and _PLAIN_KEY.fullmatch(key):
         return key
     return _show(key)
-
-
-def _kind(value: object) -> str:
-    if value is None:
-        return "null"
-    if isinstance(value, bool):
-        return "a boolean"
-    if isinstance(value, str):
-        return f"the string {_show(value)}"
-    if isinstance(value, int | float):
-        return f"the number {_show(value)}"
-    if isinstance(value, Mapping):
-        return "an object"
-    if isinstance(value, list | tuple):
-        return "a list"
-    return f"a {type(value).__name__} (not JSON)"

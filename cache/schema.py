@@ -1,9 +1,9 @@
-"""The catalog document: its schema, validation and canonical bytes (DESIGN §3).
+"""The catalog document: its schema, validation and canonical bytes.
 
 A catalog is the one JSON document that describes a built scene: its type and resolution,
 the MLP widths, the quality reference, the baseline variant, each width's Pareto front of
 variants (knobs, quality, size, blobs by role), the dataset's cameras and the build's
-provenance. The server negotiates from it (DESIGN §1 step 5) without touching anything
+provenance. The server negotiates from it (docs/serving.md) without touching anything
 else, so a malformed catalog must be stopped here, at publish time, with the exact JSON
 path that is wrong (``variants.16[3].size_bytes: expected a non-negative integer``).
 
@@ -22,24 +22,28 @@ import math
 import re
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
+from types import MappingProxyType
 from typing import Literal, NoReturn, TypeAlias, TypedDict, cast
 
+from nerfhub.cache.knobs import KNOB_EXTRA, KNOB_RANGES, VARIANT_ID, VARIANT_ID_RULE, KnobRecord
+from nerfhub.cache.validate import JSONPathError, JSONRules
+from nerfhub.cache.validate import at as _at
+from nerfhub.cache.validate import key as _key
+from nerfhub.cache.verify import BLOB_NAME
 from nerfhub.errors import InputError
 
 __all__ = [
     "BLOB_ROLES",
     "CATALOG_SCHEMA",
-    "KNOB_EXTRA",
-    "KNOB_RANGES",
+    "MEDIA_TYPES",
     "PSNR_CEILING_DB",
     "SCENE_NAME_RULE",
     "SCENE_TYPES",
     "BlobRef",
-    "Camera",
+    "CameraRecord",
     "CatalogDocument",
     "CatalogError",
     "InvalidSceneName",
-    "Knobs",
     "Reference",
     "SceneInfo",
     "Variant",
@@ -48,34 +52,29 @@ __all__ = [
     "check_scene_name",
     "iter_variants",
     "validate_catalog",
-    "variant_id",
 ]
 
 #: The version this nerfhub writes and the newest it reads.
 CATALOG_SCHEMA = 1
 SCENE_TYPES = ("synthetic", "forward")
-#: DESIGN §3 blob roles; every variant has all four.
-BLOB_ROLES = ("geometry", "feat0", "feat1", "mlp")
-#: Paper Table 1: the encoding knobs and their inclusive integer ranges.
-KNOB_RANGES: Mapping[str, tuple[int, int]] = {
-    "bd": (1, 8),
-    "cf": (0, 10),
-    "cs": (0, 4),
-    "png_cl": (0, 9),
-    "qp": (6, 14),
-    "qt": (10, 14),
-    "draco_cl": (0, 6),
-}
-#: Values beyond Table 1: ``qt`` 0 is implicit texel addressing (no texture coordinates in
-#: the geometry; the decoder's triangle k samples texel k; docs/formats.md).
-KNOB_EXTRA: Mapping[str, tuple[int, ...]] = {"qt": (0,)}
+#: The blob roles of a variant and the media type each is stored and served with
+#: (docs/formats.md § Variant encoding); every variant has all four. Draco has no
+#: registered media type (google/draco#761); ``application/vnd.google.draco`` is the name
+#: file-type detectors use.
+MEDIA_TYPES: Mapping[str, str] = MappingProxyType(
+    {
+        "geometry": "application/vnd.google.draco",
+        "feat0": "image/png",
+        "feat1": "image/png",
+        "mlp": "application/json",
+    }
+)
+BLOB_ROLES = tuple(MEDIA_TYPES)
 #: PSNR of identical images (docs/formats.md § Metrics: MSE floored at 1e-10).
 PSNR_CEILING_DB = 100.0
 SCENE_NAME_RULE = "1-64 characters from a-z 0-9 . _ -, starting with a letter or digit"
 
 _SCENE_NAME = re.compile(r"[a-z0-9][a-z0-9._-]{0,63}")
-_VARIANT_ID = re.compile(r"[a-z0-9-]{1,128}")
-_SHA256 = re.compile(r"[0-9a-f]{64}")
 # RFC 6838 §4.2 restricted names, lower case so that a media type has one spelling.
 _MEDIA_TYPE = re.compile(r"[a-z0-9][a-z0-9!#$&^_.+-]{0,126}/[a-z0-9][a-z0-9!#$&^_.+-]{0,126}")
 
@@ -88,20 +87,10 @@ class BlobRef(TypedDict):
     media_type: str
 
 
-class Knobs(TypedDict):
-    bd: int
-    cf: int
-    cs: int
-    png_cl: int
-    qp: int
-    qt: int
-    draco_cl: int
-
-
 class Variant(TypedDict):
     id: str
     width: int
-    knobs: Knobs
+    knobs: KnobRecord
     psnr_db: float
     psnr_gt_db: float | None
     ssim: float | None
@@ -123,7 +112,9 @@ class Reference(TypedDict):
     views: list[int]
 
 
-class Camera(TypedDict):
+class CameraRecord(TypedDict):
+    """A dataset camera as the catalog lists it (the viewer's views; docs/formats.md)."""
+
     split: str
     index: int
     image: str
@@ -144,16 +135,21 @@ class CatalogDocument(TypedDict):
     reference: Reference
     baseline: Variant
     variants: dict[str, list[Variant]]
-    cameras: list[Camera]
+    cameras: list[CameraRecord]
     provenance: dict[str, JSONValue]
 
 
-class CatalogError(InputError):
+class CatalogError(JSONPathError):
     """A catalog document that does not match the schema; ``path`` is the JSON path at fault."""
 
-    def __init__(self, message: str, *, path: str = "") -> None:
-        super().__init__(message)
-        self.path = path
+
+_RULES = JSONRules(CatalogError, "catalog")
+_show = _RULES.show
+_kind = _RULES.kind
+
+
+def _fail(path: str, problem: str) -> NoReturn:
+    _RULES.fail(path, problem)
 
 
 class InvalidSceneName(InputError):  # noqa: N818 (names what happened)
@@ -181,15 +177,6 @@ def iter_variants(doc: CatalogDocument) -> Iterator[Variant]:
 def catalog_blobs(doc: CatalogDocument) -> set[str]:
     """Every blob sha256 the catalog references (the roots a gc must keep)."""
     return {blob["sha256"] for v in iter_variants(doc) for blob in v["blobs"].values()}
-
-
-def variant_id(width: int, knobs: Knobs) -> str:
-    """The conventional id of a variant, e.g. ``w16-bd4-cf5-cs1-pl9-qp11-qt12-dl6``."""
-    k = knobs
-    return (
-        f"w{width}-bd{k['bd']}-cf{k['cf']}-cs{k['cs']}-pl{k['png_cl']}"
-        f"-qp{k['qp']}-qt{k['qt']}-dl{k['draco_cl']}"
-    )
 
 
 def validate_catalog(doc: Mapping[str, object]) -> CatalogDocument:
@@ -332,7 +319,7 @@ def _variant(value: object, path: str, ctx: _Context, *, under: int | None) -> V
         optional=("psnr_gt_db", "ssim", "ssim_gt"),
     )
     id_path = _key(path, "id")
-    vid = _str(obj["id"], id_path, pattern=_VARIANT_ID, rule="1-128 characters from a-z 0-9 -")
+    vid = _str(obj["id"], id_path, pattern=VARIANT_ID, rule=VARIANT_ID_RULE)
     if vid in ctx.ids:
         _fail(id_path, f"duplicate variant id {vid!r} (also at {ctx.ids[vid]})")
     ctx.ids[vid] = path
@@ -362,7 +349,7 @@ def _variant(value: object, path: str, ctx: _Context, *, under: int | None) -> V
     }
 
 
-def _knobs(value: object, path: str) -> Knobs:
+def _knobs(value: object, path: str) -> KnobRecord:
     obj = _object(value, path, required=tuple(KNOB_RANGES))
     out = {}
     for k, (lo, hi) in KNOB_RANGES.items():
@@ -370,12 +357,14 @@ def _knobs(value: object, path: str) -> Knobs:
             out[k] = obj[k]
             continue
         out[k] = _int(obj[k], _key(path, k), lo=lo, hi=hi)
-    return cast(Knobs, out)
+    return cast(KnobRecord, out)
 
 
 def _blob(value: object, path: str, ctx: _Context) -> BlobRef:
     obj = _object(value, path, required=("sha256", "size", "media_type"))
-    sha = _str(obj["sha256"], _key(path, "sha256"), pattern=_SHA256, rule="64 lowercase hex digits")
+    sha = _str(
+        obj["sha256"], _key(path, "sha256"), pattern=BLOB_NAME, rule="64 lowercase hex digits"
+    )
     size_path = _key(path, "size")
     size = _int(obj["size"], size_path, lo=0)
     media = _str(
@@ -388,9 +377,9 @@ def _blob(value: object, path: str, ctx: _Context) -> BlobRef:
     return {"sha256": sha, "size": size, "media_type": media}
 
 
-def _cameras(value: object, path: str) -> list[Camera]:
+def _cameras(value: object, path: str) -> list[CameraRecord]:
     seen: dict[tuple[str, int], str] = {}
-    out: list[Camera] = []
+    out: list[CameraRecord] = []
     for i, item in enumerate(_list(value, path)):
         cam = _camera(item, _at(path, i))
         view = (cam["split"], cam["index"])
@@ -401,7 +390,7 @@ def _cameras(value: object, path: str) -> list[Camera]:
     return out
 
 
-def _camera(value: object, path: str) -> Camera:
+def _camera(value: object, path: str) -> CameraRecord:
     obj = _object(
         value,
         path,
@@ -438,39 +427,6 @@ def _free_object(value: object, path: str) -> dict[str, JSONValue]:
 
 
 # -- primitives -----------------------------------------------------------------------------
-
-
-def _fail(path: str, problem: str) -> NoReturn:
-    raise CatalogError(f"{path or 'catalog'}: {problem}", path=path)
-
-
-def _key(path: str, key: str) -> str:
-    return f"{path}.{key}" if path else key
-
-
-def _at(path: str, index: int) -> str:
-    return f"{path}[{index}]"
-
-
-def _show(value: object) -> str:
-    text = repr(value)
-    return text if len(text) <= 60 else text[:57] + "..."
-
-
-def _kind(value: object) -> str:
-    if value is None:
-        return "null"
-    if isinstance(value, bool):
-        return "a boolean"
-    if isinstance(value, str):
-        return f"the string {_show(value)}"
-    if isinstance(value, int | float):
-        return f"the number {_show(value)}"
-    if isinstance(value, Mapping):
-        return "an object"
-    if isinstance(value, list | tuple):
-        return "a list"
-    return f"a {type(value).__name__} (not JSON)"
 
 
 def _object(

@@ -1,9 +1,11 @@
-"""The content-addressed blob store: immutable files named by their sha256 (DESIGN §1 step 2, §3).
+"""The content-addressed blob store: immutable files named by their sha256.
 
 Every encoded file of every variant (Draco geometry, PNG feature textures, MLP JSON) and
 every catalog document is a blob here. Naming a blob by the hash of its bytes gives
 deduplication (variants share blobs) and lets the server hand out strong ETags and
-``Cache-Control: immutable`` (DESIGN §1 step 6): a name can never mean other bytes.
+``Cache-Control: immutable`` (docs/serving.md): a name can never mean other bytes. The
+layout and the roles are docs/formats.md § Store and catalog; the check that bytes match
+their name is :mod:`nerfhub.cache.verify`.
 
 Layout under ``root``::
 
@@ -25,7 +27,6 @@ import contextlib
 import errno
 import hashlib
 import os
-import re
 import tempfile
 import time
 from collections.abc import Iterator
@@ -33,10 +34,10 @@ from pathlib import Path
 from typing import BinaryIO
 
 from nerfhub.atomic import _fsync_dir
+from nerfhub.cache.verify import BLOB_NAME, CHUNK_BYTES, BlobHasher, blob_name, verify_file
 from nerfhub.errors import InputError, NerfhubError
 
 __all__ = [
-    "BlobCorrupt",
     "BlobNotFound",
     "BlobStore",
     "InvalidBlobName",
@@ -44,9 +45,6 @@ __all__ = [
     "check_sha256",
 ]
 
-_SHA256 = re.compile(r"[0-9a-f]{64}")
-#: Bytes read or written per step when streaming (put_file, verify).
-CHUNK_BYTES = 1 << 20
 #: A temporary this old belongs to a writer that died; no live write takes an hour.
 STALE_TEMPORARY_S = 3600.0
 _BLOB_MODE = 0o444
@@ -65,21 +63,6 @@ class BlobNotFound(NerfhubError):  # noqa: N818 (names what happened)
         # The message may reach an HTTP client, so it names the blob, not the store's path.
         super().__init__(f"blob {sha} is not in the store")
         self.sha = sha
-
-
-class BlobCorrupt(NerfhubError):  # noqa: N818 (names what happened)
-    """A stored blob's bytes no longer hash to its name (disk damage, a manual edit)."""
-
-    http_status = 500
-    exit_code = 1
-
-    def __init__(self, sha: str, actual: str) -> None:
-        super().__init__(
-            f"blob {sha} is corrupt: its content hashes to {actual} "
-            "(remove it and put the original bytes again)"
-        )
-        self.sha = sha
-        self.actual = actual
 
 
 class StoreWriteError(NerfhubError):
@@ -111,7 +94,7 @@ def check_sha256(text: str) -> str:
     with a slash can never reach the filesystem. Upper case is refused rather than folded:
     a blob has exactly one name, which keeps ETags and URLs canonical.
     """
-    if not isinstance(text, str) or _SHA256.fullmatch(text) is None:
+    if not isinstance(text, str) or BLOB_NAME.fullmatch(text) is None:
         raise InvalidBlobName(
             f"invalid blob name {text!r}: expected a sha256 of 64 lowercase hex digits"
         )
@@ -139,7 +122,7 @@ class BlobStore:
         return self._blob_path(sha).is_file()
 
     def __contains__(self, sha: object) -> bool:
-        return isinstance(sha, str) and _SHA256.fullmatch(sha) is not None and self.has(sha)
+        return isinstance(sha, str) and BLOB_NAME.fullmatch(sha) is not None and self.has(sha)
 
     def path(self, sha: str) -> Path:
         """The blob's file (for sendfile); raises :class:`BlobNotFound` when absent."""
@@ -168,20 +151,15 @@ class BlobStore:
         except FileNotFoundError:
             raise BlobNotFound(sha) from None
         if verify:
-            actual = hashlib.sha256(data).hexdigest()
-            if actual != sha:
-                raise BlobCorrupt(sha, actual)
+            hasher = BlobHasher(sha)
+            hasher.update(data)
+            hasher.check()
         return data
 
     def verify(self, sha: str) -> None:
         """Re-hash the blob in chunks (constant memory); raise :class:`BlobCorrupt` on mismatch."""
-        hasher = hashlib.sha256()
         with self.open(sha) as fh:
-            while chunk := fh.read(CHUNK_BYTES):
-                hasher.update(chunk)
-        actual = hasher.hexdigest()
-        if actual != sha:
-            raise BlobCorrupt(sha, actual)
+            verify_file(sha, fh)
 
     def blobs(self) -> Iterator[str]:
         """Every blob's name, in sorted order; lazily, one shard folder at a time."""
@@ -192,7 +170,7 @@ class BlobStore:
                 continue
             for entry in sorted(shard.iterdir()):
                 name = entry.name
-                if _SHA256.fullmatch(name) and name.startswith(shard.name) and entry.is_file():
+                if BLOB_NAME.fullmatch(name) and name.startswith(shard.name) and entry.is_file():
                     yield name
 
     def __iter__(self) -> Iterator[str]:
@@ -210,7 +188,7 @@ class BlobStore:
 
     def put(self, data: bytes) -> str:
         """Store ``data`` and return its sha256; an existing blob is not written again."""
-        sha = hashlib.sha256(data).hexdigest()
+        sha = blob_name(data)
         if self.has(sha):
             return sha
         with self._temporary(f"blob {sha}") as tmp:

@@ -3,13 +3,9 @@ themselves again with Debian's ``libjemalloc2`` preloaded, when it is installed.
 
 Why: glibc's malloc gives every block above 32 MB its own ``mmap`` and returns it on
 ``free``, so each field training step's large buffers (XLA's and the host's ray × sample
-arrays) came back as fresh pages: fern's field trained at ~128,000 page faults a second,
-22 % of its CPU time in the kernel (388 of 1,730 s in a ``make bench``, 2026-12-21).
-jemalloc, told to keep what it frees (``MALLOC_CONF``: no arena apart for large blocks, no
-purging), reuses them. Side by side (fern's field, 20 + 40 steps, ``default`` preset, on
-2 cores beside a running bench): glibc 98.4 s (70.7 s user, 17.1 s system, 4.47 M faults),
-jemalloc as shipped 82.6 s (16.5 s system, 3.65 M), jemalloc with ``MALLOC_CONF`` 72.2 s
-(61.0 s user, 4.5 s system, 0.65 M faults). Resident memory keeps its peak (1.6 GB for fern).
+arrays) come back as fresh pages, and a large scene's training spends much of its time in
+page faults. jemalloc, told to keep what it frees (``MALLOC_CONF``: no arena apart for large
+blocks, no purging), reuses them; the figures are in docs/training.md ("Memory allocator").
 
 ``NERFHUB_MALLOC=system`` keeps glibc's; an ``LD_PRELOAD`` already naming jemalloc is left
 as it is. Only the console script re-executes (``nerfhub.cli.main`` with ``argv`` None):

@@ -1,4 +1,4 @@
-"""Bearer-token protection of ``/admin/*`` (issue 5 §8).
+"""Bearer-token protection of ``/admin/*`` (docs/serving.md § Admin token).
 
 The token comes from ``NERFHUB_ADMIN_TOKEN`` (or the settings), else from a token file
 generated on first start with mode 0600 (never a built-in default); requests are compared

@@ -1,7 +1,7 @@
-"""``create_app(settings)``: the one aiohttp application the CLI, the Docker image and the
-tests use (STYLE §6). Typed app state through ``web.AppKey``; the source (the local store
-in origin mode, the origin behind a diskcache in edge mode) opens and closes in a
-``cleanup_ctx``.
+"""``create_app(settings)``: the one aiohttp application the CLI (``server/run.py``), the
+Docker image and the tests use (docs/conventions.md). Typed app state through
+``web.AppKey``; the source (the local store in origin mode, the origin behind a diskcache in
+edge mode) opens and closes in a ``cleanup_ctx``.
 """
 
 from __future__ import annotations

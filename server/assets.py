@@ -33,8 +33,8 @@ from nerfhub.server.ranges import (
     multipart_trailer,
 )
 
-#: headers a browser script may read from a blob response (FACTS: CORS exposes nothing
-#: beyond the safelisted ones unless told)
+#: headers a browser script may read from a blob response (CORS exposes nothing beyond
+#: the safelisted ones unless told: docs/facts.md § Browsers and HTTP)
 EXPOSE = "Content-Range, Content-Length, ETag, Repr-Digest, Accept-Ranges"
 
 
@@ -212,7 +212,7 @@ async def stream_fill(
     request: web.Request, source: EdgeSource, fill: Fill, metrics: Metrics, *, coding: bool = True
 ) -> web.StreamResponse:
     """A plain ``GET`` of a blob the edge is still fetching: a 200 whose body follows the
-    fill chunk by chunk (issue 5 §5, streaming while an edge fills from its origin). It
+    fill chunk by chunk (docs/serving.md § The edge cache). It
     carries the origin's ``Content-Length`` (so viewers can show progress); if the fill
     fails, the connection is cut short of it, so a client never takes a partial blob for a
     whole one."""

@@ -1,8 +1,8 @@
 """Content coding of blobs on the wire (RFC 9110 §8.4, §12.5.3): gzip for JSON blobs.
 
-A variant's MLP is JSON text (docs/formats.md): lego's width-48 MLP is 35.6 kB as stored
-and 15.7 kB gzip'd, 20 kB that a viewer on a 10 Mbit/s link waits ~16 ms for. PNG and
-Draco blobs are entropy-coded already (gzip gains nothing), so only JSON is coded.
+A variant's MLP is JSON text of decimal floats (docs/formats.md), which gzip shrinks well
+and a slow link then delivers sooner. PNG and Draco blobs are entropy-coded already (gzip gains
+nothing), so only JSON is coded.
 
 The gzip'd bytes are a second *representation* of the same blob (RFC 9110 §3.2, §8.4.1):
 

@@ -1,6 +1,6 @@
 """Conditional and range requests for immutable blobs (RFC 9110 §13, §14): what to answer.
 
-:func:`evaluate` turns a request's method and header fields into a :class:`Decision`:
+:func:`evaluate` turns a request's method and header fields into an :class:`Answer`:
 the status (200, 206, 304, 412 or 416), the byte ranges of a 206 and the header fields
 that go with it. A blob's validator is its strong ETag ``"<sha256>"``; blobs never change,
 so there is no ``Last-Modified`` and the date preconditions never apply. Pure functions,
@@ -131,7 +131,7 @@ def _skip_ows(text: str, pos: int) -> int:
 
 
 @dataclass(frozen=True, slots=True)
-class Decision:
+class Answer:
     """How to answer a GET/HEAD of a blob (or whether another method may proceed)."""
 
     #: 200 (full), 206 (ranges), 304 (not modified), 412 (precondition failed), 416.
@@ -140,14 +140,14 @@ class Decision:
     ranges: tuple[ByteRange, ...] = ()
     #: For 206: whether the body is multipart/byteranges (more than one range).
     multipart: bool = False
-    #: Header fields this decision sets (ETag, Cache-Control, Accept-Ranges, Content-Range).
+    #: Header fields this answer sets (ETag, Cache-Control, Accept-Ranges, Content-Range).
     #: The handler adds Content-Type, Content-Length, Repr-Digest and CORS itself.
     headers: Mapping[str, str] = field(default_factory=lambda: types.MappingProxyType({}))
     #: For 412/416 (and ignored Range / If-Range), why, in words for logs and error bodies.
     reason: str = ""
 
 
-def evaluate(method: str, etag: str, headers: Mapping[str, str], size: int) -> Decision:
+def evaluate(method: str, etag: str, headers: Mapping[str, str], size: int) -> Answer:
     """Decide the answer to ``method`` on a blob of ``size`` bytes whose ETag is ``etag``.
 
     ``headers`` is the request's header fields (any key case; a multidict's repeated fields
@@ -165,40 +165,40 @@ def evaluate(method: str, etag: str, headers: Mapping[str, str], size: int) -> D
     # RFC 9110 §13.2.2 step 1: If-Match, strong comparison (§13.1.1).
     if_match = fields.get("if-match")
     if if_match is not None and not _if_match(parse_entity_tags(if_match), current):
-        return Decision(412, reason="If-Match names no current representation")
+        return Answer(412, reason="If-Match names no current representation")
     # Step 2: If-Unmodified-Since is ignored: no modification date (§13.1.4).
     # Step 3: If-None-Match, weak comparison (§13.1.2); a malformed one is ignored.
     if_none_match = fields.get("if-none-match")
     if if_none_match is not None and not _if_none_match(parse_entity_tags(if_none_match), current):
         if method in _SAFE_READS:
             # RFC 9110 §15.4.5: a 304 carries the ETag and Cache-Control a 200 would.
-            return Decision(304, headers=types.MappingProxyType(stored))
-        return Decision(412, reason="If-None-Match matches the current representation")
+            return Answer(304, headers=types.MappingProxyType(stored))
+        return Answer(412, reason="If-None-Match matches the current representation")
     # Step 4: If-Modified-Since is ignored: no modification date (§13.1.3).
 
     full = types.MappingProxyType({**stored, "Accept-Ranges": "bytes"})
     range_field = fields.get("range")
     # RFC 9110 §14.2: GET is the only method with range handling; others ignore Range.
     if method != "GET" or range_field is None:
-        return Decision(200, headers=full)
+        return Answer(200, headers=full)
     # Step 5 / §13.1.5: If-Range false means the Range is ignored and the whole blob sent.
     if_range = fields.get("if-range")
     if if_range is not None and not _if_range(if_range, current):
-        return Decision(200, headers=full, reason="If-Range does not match; Range ignored")
+        return Answer(200, headers=full, reason="If-Range does not match; Range ignored")
     spec = parse_range(range_field, size)
     if spec.kind is RangeKind.UNSATISFIABLE:
         # RFC 9110 §15.5.17: a 416 names the current length in Content-Range.
         headers_416 = {"Content-Range": unsatisfied_range(size)}
-        return Decision(416, headers=types.MappingProxyType(headers_416), reason=spec.reason)
+        return Answer(416, headers=types.MappingProxyType(headers_416), reason=spec.reason)
     if spec.kind is RangeKind.IGNORE:
-        return Decision(200, headers=full, reason=f"Range ignored: {spec.reason}")
+        return Answer(200, headers=full, reason=f"Range ignored: {spec.reason}")
     if len(spec.ranges) == 1:
         # RFC 9110 §15.3.7.1: a single part carries Content-Range in the response itself.
         (start, end) = spec.ranges[0]
         single = {**full, "Content-Range": content_range(start, end, size)}
-        return Decision(206, spec.ranges, headers=types.MappingProxyType(single))
+        return Answer(206, spec.ranges, headers=types.MappingProxyType(single))
     # RFC 9110 §15.3.7.2: several parts go in multipart/byteranges, each with its own range.
-    return Decision(206, spec.ranges, multipart=True, headers=full)
+    return Answer(206, spec.ranges, multipart=True, headers=full)
 
 
 def _fields(headers: Mapping[str, str]) -> dict[str, str]:

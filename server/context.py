@@ -1,4 +1,6 @@
-"""The request context negotiation decides on (DESIGN §4 ``GET /scenes/{name}``, paper §3.2).
+"""The request context negotiation decides on (``GET /scenes/{name}``, paper §3.2).
+
+The HTTP contract is docs/serving.md § Endpoints.
 
 A viewer states its context in three request headers, or the same three query parameters
 (the viewer URL ``/?scene=lego&qtol=1&fps=60`` passes them on):

@@ -1,8 +1,10 @@
-"""Edge mode: catalogs, LUTs and blobs pulled from an origin nerfhub server (issue 5 §1, §6).
+"""Edge mode: catalogs, LUTs and blobs pulled from an origin nerfhub server.
+
+The deployment is docs/deploy.md; the HTTP side is docs/serving.md § The edge cache.
 
 Blobs live in a ``diskcache.Cache`` with a byte limit and least-recently-used eviction;
-every value is a file (``disk_min_file_size=0``, FACTS), so a hit is answered with
-``sendfile`` from diskcache's own file. What keeps the edge honest:
+every value is a file (``disk_min_file_size=0``, docs/facts.md § diskcache), so a hit is
+answered with ``sendfile`` from diskcache's own file. What keeps the edge honest:
 
 * **One origin fetch per blob** however many requests miss at once: the first miss starts
   a :class:`Fill`; later misses join it (request coalescing).
@@ -25,7 +27,6 @@ LUT reports are forwarded to the origin, which keeps the one table every edge re
 from __future__ import annotations
 
 import asyncio
-import hashlib
 import json
 import logging
 import os
@@ -50,10 +51,18 @@ from nerfhub.cache.schema import (
     validate_catalog,
 )
 from nerfhub.cache.store import BlobNotFound, check_sha256
+from nerfhub.cache.verify import BlobHasher, blob_name
 from nerfhub.errors import InputError, NerfhubError
 from nerfhub.server.metrics import Metrics
 from nerfhub.server.negotiate import prepare
-from nerfhub.server.origin import BlobFile, SceneCatalog, describe
+from nerfhub.server.origin import (
+    BlobFile,
+    SceneCatalog,
+    Signature,
+    blob_file,
+    read_verified,
+    signature,
+)
 from nerfhub.server.settings import Settings
 
 log = logging.getLogger("nerfhub.server.edge")
@@ -142,31 +151,8 @@ class _Remote:
     stale: bool = False
 
 
-def _signature(st: os.stat_result) -> tuple[int, int, int, int]:
-    return (st.st_size, st.st_ino, st.st_mtime_ns, st.st_ctime_ns)
-
-
-def _sha256_file(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        while chunk := fh.read(1 << 20):
-            h.update(chunk)
-    return h.hexdigest()
-
-
-def _read_verified(sha: str, path: Path) -> BlobFile | None:
-    """``path`` described like the origin does (media type; bytes when small), or None if
-    its content does not hash to ``sha``."""
-    blob = describe(sha, path)
-    if blob.data is not None:
-        ok = hashlib.sha256(blob.data).hexdigest() == sha
-    else:
-        ok = _sha256_file(path) == sha
-    return blob if ok else None
-
-
-def _write_chunk(fh: IO[bytes], h: Any, chunk: bytes) -> None:
-    h.update(chunk)  # hashlib releases the GIL on large buffers
+def _write_chunk(fh: IO[bytes], hasher: BlobHasher, chunk: bytes) -> None:
+    hasher.update(chunk)
     fh.write(chunk)
     fh.flush()  # readers pread the partial file up to ``written``
 
@@ -210,7 +196,7 @@ class EdgeSource:
         self.tasks: set[asyncio.Task[Any]] = set()
         # sha -> (blob, stat signature, last LRU touch) of cache files verified since start;
         # small blobs carry their verified bytes, so a hit on one reads no file
-        self.verified: dict[str, tuple[BlobFile, tuple[int, int, int, int], float]] = {}
+        self.verified: dict[str, tuple[BlobFile, Signature, float]] = {}
         self.missing: dict[str, float] = {}
         self.catalogs: dict[str, _Remote] = {}
         self.names: _Remote | None = None
@@ -345,7 +331,7 @@ class EdgeSource:
         return cat
 
     def _parse_catalog(self, name: str, body: bytes, etag: str, generation: int) -> SceneCatalog:
-        sha = hashlib.sha256(body).hexdigest()
+        sha = blob_name(body)
         if etag.strip('"') != sha:
             raise OriginMismatch(
                 f"origin sent catalog {name!r} whose sha256 {sha} differs from its ETag {etag}"
@@ -473,7 +459,7 @@ class EdgeSource:
                 st = path.stat()
             except FileNotFoundError:
                 st = None  # evicted since
-            if st is not None and _signature(st) == sig:
+            if st is not None and signature(st) == sig:
                 now = time.monotonic()
                 if now - touched > TOUCH_INTERVAL_S:
                     # diskcache moves an entry up the LRU order on ``get``; hits answered
@@ -495,13 +481,13 @@ class EdgeSource:
         with handle:
             path = Path(handle.name)
             st = os.fstat(handle.fileno())
-        checked = _read_verified(sha, path)
+        checked, _ = read_verified(sha, path)
         if checked is None:
             self.counts["corrupt_detected"] += 1
             log.error("cached blob %s does not match its sha256; dropped, fetching again", sha)
             self.cache.delete(sha, retry=True)
             return None
-        self.verified[sha] = (checked, _signature(st), time.monotonic())
+        self.verified[sha] = (checked, signature(st), time.monotonic())
         return checked
 
     async def cached(self, sha256: str) -> BlobFile | None:
@@ -565,11 +551,11 @@ class EdgeSource:
                     fill.size = size
                     fh = await loop.run_in_executor(None, open, fill.partial, "wb")
                     fill.ready.set()
-                    h = hashlib.sha256()
+                    hasher = BlobHasher(fill.sha256)
                     async for chunk in r.content.iter_chunked(CHUNK):
                         if fill.written + len(chunk) > size:
                             raise OriginMismatch(f"origin sent more than {size} bytes")
-                        await loop.run_in_executor(None, _write_chunk, fh, h, chunk)
+                        await loop.run_in_executor(None, _write_chunk, fh, hasher, chunk)
                         fill.written += len(chunk)
                         await fill._notify()
             except (aiohttp.ClientError, TimeoutError) as exc:
@@ -578,9 +564,9 @@ class EdgeSource:
                 ) from None
             if fill.written != size:
                 raise OriginMismatch(f"origin sent {fill.written} of {size} bytes")
-            if h.hexdigest() != fill.sha256:
+            if not hasher.matches:
                 raise OriginMismatch(
-                    f"origin sent bytes with sha256 {h.hexdigest()} for blob {fill.sha256}"
+                    f"origin sent bytes with sha256 {hasher.actual} for blob {fill.sha256}"
                 )
             fill.verified = True
             await fill._notify()
@@ -628,8 +614,8 @@ class EdgeSource:
             path = Path(handle.name)
             st = os.fstat(handle.fileno())
         # the bytes were hashed as they arrived; this only reads what a hit needs
-        blob = describe(fill.sha256, path)
-        self.verified[fill.sha256] = (blob, _signature(st), time.monotonic())
+        blob = blob_file(fill.sha256, path)
+        self.verified[fill.sha256] = (blob, signature(st), time.monotonic())
         return blob
 
     @staticmethod

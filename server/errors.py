@@ -1,6 +1,7 @@
-"""One middleware maps every failure to a JSON error (STYLE §3): a ``NerfhubError`` carries
-its own 4xx status and message; aiohttp's HTTP exceptions keep theirs; anything else is a
-logged 500 that never leaks a traceback."""
+"""One middleware maps every failure to a JSON error (docs/conventions.md).
+
+A ``NerfhubError`` carries its own 4xx status and message; aiohttp's HTTP exceptions keep
+theirs; anything else is a logged 500 that never leaks a traceback."""
 
 from __future__ import annotations
 

@@ -1,8 +1,9 @@
-"""Negotiation: which variant of a scene a request gets (DESIGN §1 step 5, paper §3.2).
+"""Negotiation: which variant of a scene a request gets (paper §3.2; docs/serving.md).
 
 A pure function of the catalog, the device class's smoothness table and the request's
 :class:`~nerfhub.server.context.Context`; no I/O, microseconds per call on a
-:class:`PreparedCatalog`.
+:class:`PreparedCatalog` (``benchmarks/bench_negotiation.py``,
+``benchmarks/results/negotiation.json``).
 
 The paper's rule (``critical-width+quality``):
 
@@ -32,18 +33,19 @@ If no variant of those widths qualifies, both fall back to the critical width's 
 highest-quality variant in the catalog).
 
 The model ignores TCP slow start (a few more round trips for a variant under the
-bandwidth-delay product) and shader compilation (milliseconds on a real GPU, docs FACTS).
+bandwidth-delay product) and shader compilation (milliseconds on a real GPU,
+docs/facts.md § Headless Chromium and SwiftShader).
 """
 
 from __future__ import annotations
 
-import re
 from bisect import bisect_left
 from collections.abc import Mapping
 from dataclasses import dataclass
 from itertools import accumulate
 from typing import Final
 
+from nerfhub.cache.knobs import VARIANT_ID, VARIANT_ID_RULE
 from nerfhub.cache.lut import seed_fps
 from nerfhub.cache.schema import CatalogDocument, CatalogError, Variant
 from nerfhub.errors import InputError
@@ -54,7 +56,7 @@ __all__ = [
     "PINNED_BASELINE",
     "PINNED_BEST",
     "ROUND_TRIPS",
-    "Decision",
+    "Choice",
     "NegotiationError",
     "PreparedCatalog",
     "VariantNotFound",
@@ -68,13 +70,12 @@ __all__ = [
 ROUND_TRIPS: Final = 3
 #: Decode cost on a phone-class device, seconds per downloaded byte: about 40 MB/s of
 #: compressed input. PNG inflate + unfilter of the feature atlases dominates the bytes
-#: (a 4096² RGBA8 atlas is 16.7 Mpixel, ~0.1 s on a phone for a few MB of PNG); Draco
+#: (a 4096² RGBA8 atlas is 16.7 Mpixel); Draco
 #: decodes slower per byte but is the small share; the MLP JSON is negligible.
 DECODE_S_PER_BYTE: Final = 1.0 / 40e6
 PINNED_BASELINE: Final = "baseline"
 PINNED_BEST: Final = "best"
 
-_VARIANT_ID = re.compile(r"[a-z0-9-]{1,128}", re.ASCII)
 _LIST_IDS = 4
 
 
@@ -134,7 +135,7 @@ class PreparedCatalog:
 
 
 @dataclass(frozen=True, slots=True)
-class Decision:
+class Choice:
     """What negotiation chose, and why."""
 
     variant: Variant
@@ -198,7 +199,7 @@ def negotiate(
     ctx: Context,
     *,
     pinned: str | None = None,
-) -> Decision:
+) -> Choice:
     """Choose the variant for ``ctx`` (module docstring).
 
     ``lut``: the device class's table, ``{scene_type: {width: fps}}``
@@ -261,7 +262,7 @@ def negotiate(
             + chosen["size_bytes"] * _seconds_per_byte(net.downlink_mbps)
             + 1.0 / _frame_fps(table, width)
         )
-    return Decision(
+    return Choice(
         variant=chosen,
         width=width,
         rule=rule,
@@ -338,11 +339,11 @@ def _pinned(p: PreparedCatalog, pinned: str) -> Variant:
     found = p.by_id.get(pinned)
     if found is not None:
         return found
-    if _VARIANT_ID.fullmatch(pinned) is None:
+    if VARIANT_ID.fullmatch(pinned) is None:
         shown = ascii(pinned[:80])
         shown = shown if len(shown) <= 40 else shown[:37] + "..."
         raise NegotiationError(
-            f"variant: {shown} is not a variant id (1-128 characters from a-z 0-9 -), "
+            f"variant: {shown} is not a variant id ({VARIANT_ID_RULE}), "
             f"{PINNED_BASELINE!r} or {PINNED_BEST!r}"
         )
     raise VariantNotFound(p.name, pinned, [v for v in p.by_id if v != PINNED_BASELINE])

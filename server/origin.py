@@ -1,22 +1,23 @@
 """Origin mode: catalogs, LUTs and blobs straight from the local content-addressed store.
 
-Every call that touches the disk runs in the default executor (STYLE §5); prepared
-catalogs are cached per scene and reused until the scene's ref changes (checked at most
-every ``ttl`` seconds, with one ``stat``).
+Every call that touches the disk runs in the default executor, never on the event loop
+(docs/conventions.md); prepared catalogs are cached per scene and reused until the scene's
+ref changes (checked at most every ``ttl`` seconds, with one ``stat``).
 
-Blobs are verified like the edge verifies its cache: a store file is hashed the first time
-it is served after each start and whenever its ``stat`` signature (size, inode, mtime,
-ctime) changes; a file that no longer hashes to its name is never served (500
-:class:`CorruptBlob`, logged and counted as ``corrupt_detected`` in ``/admin/cache``) until
-it is restored. A large blob's signature is checked on every request (one ``stat`` beside
-the ``open`` that serves it); a small one is answered from its verified bytes in memory and
-its file re-checked at most every :data:`RECHECK_S` seconds, only to report a change.
+Blobs are verified like the edge verifies its cache (:func:`read_verified`, through
+:mod:`nerfhub.cache.verify`): a store file is hashed the first time it is served after
+each start and whenever its ``stat`` signature (size, inode, mtime, ctime) changes; a file
+that no longer hashes to its name is never served (500
+:class:`~nerfhub.cache.verify.BlobCorrupt`, logged and counted as ``corrupt_detected`` in
+``/admin/cache``) until it is restored. A large blob's signature is checked on every
+request (one ``stat`` beside the ``open`` that serves it); a small one is answered from its
+verified bytes in memory and its file re-checked at most every :data:`RECHECK_S` seconds,
+only to report a change.
 """
 
 from __future__ import annotations
 
 import asyncio
-import hashlib
 import logging
 import os
 import time
@@ -28,9 +29,9 @@ from typing import Protocol
 
 from nerfhub.cache.catalog import Catalogs
 from nerfhub.cache.lut import LUTReport, LUTStore, LUTUpdate
-from nerfhub.cache.schema import check_scene_name
+from nerfhub.cache.schema import MEDIA_TYPES, check_scene_name
 from nerfhub.cache.store import BlobNotFound, BlobStore, check_sha256
-from nerfhub.errors import NerfhubError
+from nerfhub.cache.verify import BlobCorrupt, BlobHasher, chunks
 from nerfhub.server.negotiate import PreparedCatalog, prepare
 
 log = logging.getLogger("nerfhub.server.origin")
@@ -70,10 +71,11 @@ SMALL_BLOB = 64 * 1024
 INDEX_ENTRIES = 65_536
 INDEX_BYTES = 64 * 1024 * 1024
 
+# each role's file signature: PNG spec §5.2, Draco's header magic, a JSON object
 _MAGIC = (
-    (b"\x89PNG\r\n\x1a\n", "image/png"),
-    (b"DRACO", "application/vnd.google.draco"),
-    (b"{", "application/json"),
+    (b"\x89PNG\r\n\x1a\n", MEDIA_TYPES["feat0"]),
+    (b"DRACO", MEDIA_TYPES["geometry"]),
+    (b"{", MEDIA_TYPES["mlp"]),
 )
 
 
@@ -85,7 +87,7 @@ def sniff_media_type(head: bytes) -> str:
     return "application/octet-stream"
 
 
-def describe(sha: str, path: Path, small: int = SMALL_BLOB) -> BlobFile:
+def blob_file(sha: str, path: Path, small: int = SMALL_BLOB) -> BlobFile:
     """``path``'s size, media type and, when at most ``small`` bytes, its bytes (blocking:
     run off-loop)."""
     with open(path, "rb") as fh:
@@ -98,21 +100,6 @@ def describe(sha: str, path: Path, small: int = SMALL_BLOB) -> BlobFile:
 
 #: seconds between two checks of a small blob's file (its bytes are served from memory)
 RECHECK_S = 1.0
-#: bytes read at a time when a blob is hashed
-_READ = 1 << 20
-
-
-class CorruptBlob(NerfhubError):  # noqa: N818 (names what happened)
-    """A store file does not hash to its name: the store is damaged (500; never served)."""
-
-    http_status = 500
-
-    def __init__(self, sha: str) -> None:
-        super().__init__(
-            f"blob {sha} in the store does not match its sha256; it is not served until "
-            "the file is restored (rebuild the scene with nerfhub build, or copy the blob back)"
-        )
-        self.sha256 = sha
 
 
 def signature(st: os.stat_result) -> Signature:
@@ -122,21 +109,21 @@ def signature(st: os.stat_result) -> Signature:
 def read_verified(
     sha: str, path: Path, small: int = SMALL_BLOB
 ) -> tuple[BlobFile | None, Signature]:
-    """``path`` described like :func:`describe` and hashed in the same pass (blocking: run
+    """``path`` as :func:`blob_file` gives it, hashed in the same pass (blocking: run
     off-loop): the blob with its stat signature, or None with the signature when the bytes
-    do not hash to ``sha``."""
+    do not hash to ``sha``. The origin and the edge verify their files through this."""
     with open(path, "rb") as fh:
         sig = signature(os.fstat(fh.fileno()))
-        h = hashlib.sha256()
+        hasher = BlobHasher(sha)
         head = b""
         kept: list[bytes] | None = [] if sig[0] <= small else None
-        while chunk := fh.read(_READ):
-            h.update(chunk)
+        for chunk in chunks(fh):
+            hasher.update(chunk)
             if not head:
                 head = chunk[:8]
             if kept is not None:
                 kept.append(chunk)
-    if h.hexdigest() != sha:
+    if not hasher.matches:
         return None, sig
     data = b"".join(kept) if kept is not None else None
     size = len(data) if data is not None else sig[0]
@@ -252,14 +239,14 @@ class OriginSource:
         path = self.store.path(sha)  # BlobNotFound (404)
         bad = self.corrupt.get(sha)
         if bad is not None and _stat_signature(path) == bad:
-            raise CorruptBlob(sha)
+            raise BlobCorrupt(sha)
         blob, sig = read_verified(sha, path, self.small_blob)
         if blob is None:
             if bad is None:
                 self.counts["corrupt_detected"] += 1
                 log.error("store blob %s does not match its sha256 (%s); not served", sha, path)
             self.corrupt[sha] = sig
-            raise CorruptBlob(sha)
+            raise BlobCorrupt(sha)
         self.corrupt.pop(sha, None)
         self.counts["blobs_verified"] += 1
         return blob

@@ -1,10 +1,10 @@
 """``GET /scenes`` and ``GET /scenes/{name}``: the scene list and the negotiated manifest.
 
-The manifest (DESIGN §4) is small JSON pointing at immutable blob URLs: the chosen
-variant, why it was chosen, its predicted quality / size / fps / latency, and its assets
-with sha256 and sizes. It is the only negotiated response, so it carries ``Vary`` naming
-exactly the request headers negotiation consulted, a short ``max-age`` (the LUT it
-depends on evolves), a strong ETag of its bytes for revalidation, and ``NeRF-Context``:
+The manifest (docs/serving.md § The manifest) is small JSON pointing at immutable blob
+URLs: the chosen variant, why it was chosen, its predicted quality / size / fps / latency,
+and its assets with sha256 and sizes. It is the only negotiated response, so it carries
+``Vary`` naming exactly the request headers negotiation consulted, a short ``max-age`` (the
+LUT it depends on evolves), a strong ETag of its bytes for revalidation, and ``NeRF-Context``:
 the normalized context (:meth:`Context.cache_key`), for caches in front that key on the
 buckets rather than on raw header values (docs/serving.md § Caches in front).
 """
@@ -22,7 +22,7 @@ from aiohttp import web
 from nerfhub.errors import InputError
 from nerfhub.server.conditional import none_match
 from nerfhub.server.context import ACCEPT_CH, Context, parse_context
-from nerfhub.server.negotiate import Decision, negotiate
+from nerfhub.server.negotiate import Choice, negotiate
 from nerfhub.server.origin import SceneCatalog, Source
 
 #: the response header naming the normalized context of a manifest (Context.cache_key())
@@ -44,7 +44,7 @@ def check_query(query: Any) -> None:
             raise InputError(f"query parameter {key!r} is longer than {MAX_QUERY_VALUE}")
 
 
-def manifest(cat: SceneCatalog, decision: Decision, ctx: Context) -> dict[str, Any]:
+def manifest(cat: SceneCatalog, decision: Choice, ctx: Context) -> dict[str, Any]:
     doc = cat.prepared.document
     v = decision.variant
     return {
@@ -196,7 +196,7 @@ async def handle_cameras(request: web.Request) -> web.Response:
     """``GET /scenes/{name}/cameras``: the dataset cameras of the current catalog (split,
     index, image name, c2w, intrinsics, size), so a viewer can render exactly a dataset
     view (``/?scene=NAME&view=SPLIT:INDEX``). ``?view=SPLIT:INDEX``: only that camera (a
-    deep link's first frame needs no other; lego's 400 cameras are 177 KB). Not
+    deep link's first frame needs no other, and a scene's full list is large). Not
     negotiated; its ETag is the catalog's (and the view's)."""
     from nerfhub.server.app import SOURCE
 

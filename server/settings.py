@@ -1,4 +1,4 @@
-"""Server settings: one frozen dataclass, validated once at the edge (STYLE §7).
+"""Server settings: one frozen dataclass, validated once at the edge (docs/conventions.md).
 
 Origin mode serves a local store (``store``); edge mode (``origin``) pulls catalogs, LUTs
 and blobs from another nerfhub server and keeps blobs in a size-limited diskcache
@@ -8,7 +8,9 @@ and blobs from another nerfhub server and keeps blobs in a size-limited diskcach
 from __future__ import annotations
 
 import ipaddress
-from dataclasses import dataclass
+import os
+from collections.abc import Mapping
+from dataclasses import dataclass, replace
 from pathlib import Path
 from urllib.parse import urlsplit
 
@@ -17,6 +19,8 @@ from nerfhub.errors import InputError
 DEFAULT_PORT = 8080
 #: the largest request body any endpoint accepts (LUT reports, admin commands)
 MAX_BODY_BYTES = 64 * 1024
+#: the environment variable an edge takes its origin token from (``Settings.origin_token``)
+ORIGIN_TOKEN_ENV = "NERFHUB_ORIGIN_TOKEN"
 
 
 @dataclass(frozen=True)
@@ -83,6 +87,11 @@ class Settings:
         if self.catalog_ttl_s < 0 or self.manifest_max_age_s < 0:
             raise InputError("catalog_ttl_s and manifest_max_age_s must be >= 0")
         return self
+
+    def with_environment(self, environ: Mapping[str, str] = os.environ) -> Settings:
+        """These settings with the origin token ``environ`` gives (``$NERFHUB_ORIGIN_TOKEN``;
+        unset or empty: none), validated: how ``nerfhub serve`` and ``demo`` make theirs."""
+        return replace(self, origin_token=environ.get(ORIGIN_TOKEN_ENV) or None).validate()
 
     @property
     def mode(self) -> str:

@@ -24,7 +24,7 @@ import numpy as np
 from PIL import Image
 from playwright.sync_api import sync_playwright
 
-from nerfhub.offline.evaluate.e2e import CHROMIUM_ARGS  # FACTS: SwiftShader flags
+from nerfhub.offline.evaluate.e2e.config import CHROMIUM, CHROMIUM_ARGS  # docs/facts.md
 
 
 def psnr(a: np.ndarray, b: np.ndarray) -> float:
@@ -57,7 +57,7 @@ def main() -> int:
     ok = True
     results: dict[str, dict[int, float]] = {}
     with tempfile.TemporaryDirectory() as tmp, sync_playwright() as p:
-        browser = p.chromium.launch(executable_path="/usr/bin/chromium", args=CHROMIUM_ARGS)
+        browser = p.chromium.launch(executable_path=str(CHROMIUM), args=list(CHROMIUM_ARGS))
         for vid in args.variant:
             ref_dir = Path(tmp) / vid
             subprocess.run(

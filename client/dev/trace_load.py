@@ -4,8 +4,8 @@ Serves STORE (`nerfhub serve` on a free port), loads `/?QUERY` once to warm the 
 then once more in a fresh context throttled like `nerfhub bench e2e` (CDP, per-URL rules)
 with `browser.start_tracing` on, and prints, from the load's start (the viewer's request,
 `latency_ms` before `nerfhub:first-frame`) to its first frame: the busy time of each thread
-(renderer main, GPU main, the Draco worker, ...) and the compositor's frames (`SwapBuffers`:
-40-100 ms apiece in SwiftShader on the 2-core machine, 2026-12-20), then the load's parts.
+(renderer main, GPU main, the Draco worker, ...) and the compositor's frames (`SwapBuffers`),
+then the load's parts (what such traces showed: docs/results/e2e.md).
 
     .venv/bin/python client/dev/trace_load.py --store benchmarks/stores/lego \
         --query 'scene=lego&qtol=0&fps=30&device=sim-laptop-gpu&view=test:0&bench=off' \
@@ -22,9 +22,15 @@ from collections import defaultdict
 from pathlib import Path
 from typing import Any
 
-from playwright.sync_api import sync_playwright
-
-from nerfhub.offline.evaluate import e2e as e2e
+from nerfhub.offline.evaluate.e2e.browser import (
+    FIRST_FRAME_OR_ERROR,
+    browser_load,
+    chromium,
+    record_events,
+    throttle,
+)
+from nerfhub.offline.evaluate.e2e.config import LOAD_TIMEOUT_MS, POLL_MS, network_arg
+from nerfhub.offline.evaluate.e2e.servers import serve
 
 CATEGORIES = ["devtools.timeline", "blink.user_timing", "v8.execute", "gpu", "viz", "toplevel"]
 #: the top-level task events of a thread ("toplevel" category), nothing nested in them
@@ -49,9 +55,7 @@ def main() -> int:
     )
     ap.add_argument("--store", required=True, type=Path, help="a store with the scene")
     ap.add_argument("--query", required=True, help="the viewer's query string (scene=...)")
-    ap.add_argument(
-        "--network", type=e2e.network_arg, default=None, help="MBPS/RTT_MS (default: none)"
-    )
+    ap.add_argument("--network", type=network_arg, default=None, help="MBPS/RTT_MS (default: none)")
     ap.add_argument("--trace", type=Path, default=None, help="keep the trace JSON here")
     ap.add_argument(
         "--client-dir",
@@ -71,25 +75,23 @@ def main() -> int:
                 f"--client-dir {args.client_dir}: no node_modules/three (copy the checkout's "
                 "client/node_modules into it, or run `npm ci` there)"
             )
-        e2e.SERVE_ARGS[:] = ["--client-dir", str(args.client_dir)]
+    serve_args = [] if args.client_dir is None else ["--client-dir", str(args.client_dir)]
     with (
-        e2e.serve(args.store, trace.with_suffix(".serve.log")) as base,
-        sync_playwright() as pw,
+        serve(args.store, trace.with_suffix(".serve.log"), serve_args) as base,
+        chromium() as browser,
     ):
-        browser = pw.chromium.launch(executable_path=str(e2e.CHROMIUM), args=e2e.CHROMIUM_ARGS)
-        e2e.browser_load(browser, base, args.query, args.network, fps_window=False)
+        browser_load(browser, base, args.query, args.network, fps_window=False)
         context = browser.new_context(viewport={"width": 1100, "height": 900})
         page = context.new_page()
         if args.network is not None:
-            e2e.throttle(context, page, args.network)
-        page.add_init_script(e2e.RECORD_EVENTS)
+            throttle(context, page, args.network)
+        page.add_init_script(record_events())
         browser.start_tracing(page=page, path=str(trace), categories=CATEGORIES)
         page.goto(f"{base}/?{args.query}", wait_until="commit")
         page.wait_for_function(
-            "window.__nh && window.__nh.some(e => e.name === 'nerfhub:first-frame' || "
-            "e.name === 'nerfhub:error')",
-            timeout=e2e.LOAD_TIMEOUT_MS,
-            polling=e2e.POLL_MS,  # not on every animation frame: e2e.POLL_MS says why
+            FIRST_FRAME_OR_ERROR,
+            timeout=LOAD_TIMEOUT_MS,
+            polling=POLL_MS,  # not on every animation frame: config.POLL_MS says why
         )
         browser.stop_tracing()
         recorded = page.evaluate("window.__nh")

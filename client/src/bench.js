@@ -1,8 +1,8 @@
 // The smoothness benchmark (paper §3.2.1: "less than one minute for each device"): for
 // each model width, render the loaded scene (G-buffer + MLP pass, random weights of that
 // width: the cost does not depend on the values) at the benchmark canvas size, each frame
-// forced to complete with a 1-pixel readPixels (FACTS: gl.finish does not wait under
-// SwiftShader), without the vsync cap; median fps per width; POST /api/lut/{class}.
+// forced to complete with a 1-pixel readPixels (gl.finish does not wait under
+// SwiftShader: docs/facts.md), without the vsync cap; median fps per width; POST /api/lut/{class}.
 import * as THREE from 'three';
 import { randomMLP } from './renderer.js';
 
@@ -57,10 +57,8 @@ const nextFrame = () => new Promise((r) => requestAnimationFrame(r));
  * With `present`, every frame is drawn to the canvas in an animation-frame loop and timed
  * from the last frame's end to its own, as the viewer's fps readout times the frames a
  * user sees: the compositor's work and the wait for the next animation frame included.
- * Timed offscreen instead (the render and its readback alone), this machine's Chromium
- * reported 84.7 fps for the built-in scene's width 16 at 100×100 where the viewer then
- * showed 40.9, and 32.6 for width 48 where it showed 21.4 (2026-12-19): the LUT promised
- * 30 fps that no load reached.
+ * Timed offscreen instead (the render and its readback alone), the rates come out about
+ * twice what the viewer then shows, and the LUT would promise frame rates no load reaches.
  * @param {object} o
  * @param {import('./renderer.js').DeferredRenderer} o.deferred the viewer's renderer (its
  *   scene is drawn; its MLP is restored afterwards from o.restoreMLP)

@@ -58,9 +58,8 @@ export function hex(buffer) {
   return Array.from(new Uint8Array(buffer), (b) => b.toString(16).padStart(2, '0')).join('');
 }
 
-/** The blob whose decoding takes longest, fetched alone first (Draco geometry: ~150 ms
- * for lego's 133k triangles in this machine's Chromium, a PNG ~15 ms, the MLP's JSON
- * ~0.5 ms), and the rest. */
+/** The blob whose decoding takes longest, fetched alone first (Draco geometry decodes an
+ * order of magnitude slower than a PNG, the MLP's JSON is negligible), and the rest. */
 export const FIRST_ROLES = ['geometry'];
 export const LATER_ROLES = ['feat0', 'feat1', 'mlp'];
 
@@ -248,10 +247,9 @@ let warming = null;
 /**
  * Start the Draco decoder's worker now, while the geometry downloads: decode one triangle,
  * which creates the worker and instantiates its WASM there — otherwise both happen when the
- * geometry has arrived (three's DRACOLoader creates workers at the first parse; lego's 133k
- * triangles decoded in ~85 ms warm against ~170 ms cold in this machine's Chromium,
- * 2026-12-20). Call it once the manifest has arrived: earlier, its CPU time (~60 ms here)
- * slows the page's own start and the manifest request. Once per page; returns a promise of
+ * geometry has arrived (three's DRACOLoader creates workers at the first parse; a warm
+ * decoder decodes a large mesh in about half the time). Call it once the manifest has
+ * arrived: earlier, its CPU time slows the page's own start and the manifest request. Once per page; returns a promise of
  * whether the decoder is warm (never rejects: decodeGeometry reports a decoder that cannot load).
  */
 export function warmDecoders() {

@@ -456,7 +456,7 @@ async function capture() {
   if (state.benchRunning) await state.benchRunning.catch(() => {});
   const [w, h] = state.canvasSize;
   // the canvas keeps its last frame (preserveDrawingBuffer), which is the current view
-  // unless a render is pending: drawing it again cost a lego load in SwiftShader ~0.25 s
+  // unless a render is pending: drawing it again is a whole frame's work in SwiftShader
   if (state.dirty) state.deferred.render(state.camera);
   const rgba = state.deferred.readFrame(w, h);
   return { width: w, height: h, rgba: base64(rgba) };

@@ -18,7 +18,7 @@
 //   clips at near = 1e-3 like the reference (which has no far plane);
 // * the view direction is the ray through the sample centre computed from the intrinsics
 //   (pixels.block_mean_directions), not an interpolated world position;
-// * MLP loops take their bounds from uniforms (FACTS: constant bounds make SwiftShader
+// * MLP loops take their bounds from uniforms (docs/facts.md: constant bounds make SwiftShader
 //   unroll and compile for minutes) and one program serves every width.
 import * as THREE from 'three';
 
@@ -384,7 +384,7 @@ export class DeferredRenderer {
     r.render(this.quadScene, camera);
   }
 
-  /** Block until the GPU has finished (FACTS: gl.finish does not wait under SwiftShader). */
+  /** Block until the GPU has finished (gl.finish does not wait under SwiftShader: docs/facts.md). */
   sync(target = null) {
     const gl = this.gl;
     this.renderer.setRenderTarget(target);

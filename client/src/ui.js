@@ -16,15 +16,15 @@ export function formatBytes(n) {
 }
 
 /** The least time between two progress updates, ms: each update is a new frame for the
- * compositor, ~40-100 ms of CPU apiece in this machine's software GPU (SwiftShader), taken
- * from the decoder and the download (2026-12-20); a few updates a second read as smooth. */
+ * compositor, which in a software GPU (SwiftShader) takes CPU from the decoder and the
+ * download; a few updates a second read as smooth. */
 export const PROGRESS_EVERY_MS = 250;
 
 /** How long a load runs before its indicator (#loading: the status and the progress bar)
  * shows, ms. A load that draws its first frame sooner paints nothing on its way: no
  * indicator flashing on and off, and no compositor frames competing with the decode for the
- * CPU (in SwiftShader each one took 40-500 ms of the GPU process's time while lego's
- * geometry decoded, client/dev/trace_load.py, 2026-12-21). Loads this short read as
+ * CPU (in SwiftShader each one takes the GPU process tens to hundreds of milliseconds;
+ * client/dev/trace_load.py shows them). Loads this short read as
  * immediate; a longer one gets its indicator, then progress every PROGRESS_EVERY_MS. */
 export const INDICATOR_AFTER_MS = 400;
 

@@ -24,7 +24,6 @@ Cameras follow ``offline/data/camera.py`` (OpenGL axes, pixel centres at +0.5).
 
 from __future__ import annotations
 
-import io
 import json
 import math
 from collections.abc import Callable
@@ -34,11 +33,11 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
-from PIL import Image
 
 from nerfhub.atomic import atomic_directory, atomic_write_bytes
 from nerfhub.errors import InputError
 from nerfhub.offline.data.camera import Camera, look_at
+from nerfhub.offline.data.images import encode_png
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -533,14 +532,6 @@ def render_view(camera: Camera, config: BuiltinSceneConfig) -> NDArray[np.float3
         out[row0:row1, :, :3] = np.clip(straight, 0.0, 1.0)
         out[row0:row1, :, 3] = a[..., 0]
     return out
-
-
-def encode_png(rgba: NDArray[np.float32]) -> bytes:
-    """RGBA8 PNG bytes of a float (H, W, 4) image: round(clip(x, 0, 1) · 255)."""
-    u8 = np.rint(np.clip(rgba, 0.0, 1.0) * 255.0).astype(np.uint8)
-    buf = io.BytesIO()
-    Image.fromarray(u8).save(buf, format="PNG")
-    return buf.getvalue()
 
 
 # -- writing the dataset ----------------------------------------------------------------

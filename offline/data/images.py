@@ -162,7 +162,10 @@ def to_uint8(values: NDArray[np.generic]) -> NDArray[np.uint8]:
 
 
 def encode_png(image: NDArray[np.generic]) -> bytes:
-    """PNG bytes for a gray ``(H, W)``, RGB ``(H, W, 3)`` or RGBA ``(H, W, 4)`` image."""
+    """PNG bytes for a gray ``(H, W)``, RGB ``(H, W, 3)`` or RGBA ``(H, W, 4)`` image.
+
+    The PNG writer of every image but a variant's feature textures, which are encoded with
+    the CF/CS/PNG-CL knobs by ``nerfhub.offline.encode.encoders.encode_feature_png``."""
     arr = np.asarray(image)
     if arr.ndim == 3 and arr.shape[2] == 1:
         arr = arr[..., 0]

@@ -1,6 +1,7 @@
 """Variant encoders: the knobs of paper §3.2.2 (Table 1) and the bytes they produce.
 
-A variant is one representation encoded with the knob tuple ``Knobs``:
+A variant is one representation encoded with the knob tuple ``Knobs``
+(:mod:`nerfhub.cache.knobs`, their one home: names, ranges, the variant id):
 
 - ``width``: hidden width of the MLP (paper §3.1.1); the variant ships
   ``rep.mlp.for_variant(width, bd)``, the SMF fine-tuned copy where one exists (§3.1.2).
@@ -14,16 +15,17 @@ A variant is one representation encoded with the knob tuple ``Knobs``:
   paper, ``qt = 0``: no texture coordinates at all, the decoder's k-th triangle samples
   texel k and the atlas is written in that order (``offline/encode/layout.py``, docs/formats.md
   "Implicit texel addressing"); the textures then depend on Draco's coder too
-  (``Knobs.texture_key``).
+  (``texture_key``).
 - ``draco_cl`` (0-6): Draco compression level (speed = 10 − level).
 
-What a client decodes depends only on ``(width, bd, qp, qt)`` (``Knobs.quality_key``): PNG
+What a client decodes depends only on ``(width, bd, qp, qt)`` (``quality_key``): PNG
 is lossless, so CF, CS and PNG-CL change the size and the encode time, never the pixels;
 Draco's level picks the connectivity and prediction coding, but every level decodes to
 the same quantized triangles (``tests/offline/encode/test_encoders.py`` checks both). Profiling
 renders once per quality key (``decoded_representation``) and only sizes the rest.
 
-Roles and media types: ``MEDIA_TYPES``; formats in docs/formats.md "Variant encoding".
+Roles and media types: ``nerfhub.cache.schema.MEDIA_TYPES``; formats in docs/formats.md
+"Variant encoding".
 """
 
 from __future__ import annotations
@@ -31,11 +33,7 @@ from __future__ import annotations
 import dataclasses
 import io
 import json
-import math
-import re
-from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
-from types import MappingProxyType
+from collections.abc import Sequence
 from typing import Any
 
 import DracoPy
@@ -44,10 +42,9 @@ import numpy as np
 from numpy.typing import NDArray
 from PIL import Image, UnidentifiedImageError
 
-from nerfhub.cache.schema import KNOB_EXTRA
+from nerfhub.cache.knobs import IMPLICIT_QT, Knobs, check_knob
 from nerfhub.errors import InputError
 from nerfhub.offline.encode.layout import (
-    IMPLICIT_QT,
     coder,
     draco_mesh,
     draco_order,
@@ -63,150 +60,25 @@ from nerfhub.offline.scene.representation import Representation
 
 U8 = NDArray[np.uint8]
 
-# paper §3.2.2, Table 1: the knobs and their inclusive ranges (width is fixed per front)
-KNOB_RANGES: Mapping[str, tuple[int, int]] = MappingProxyType(
-    {
-        "bd": (1, 8),
-        "cf": (0, 10),
-        "cs": (0, 4),
-        "png_cl": (0, 9),
-        "qp": (6, 14),
-        "qt": (10, 14),
-        "draco_cl": (0, 6),
-    }
-)
-N_CONFIGS = math.prod(hi - lo + 1 for lo, hi in KNOB_RANGES.values())
-assert N_CONFIGS == 1_386_000, N_CONFIGS  # paper §3.2.2: "1.386e6 possible configurations"
-assert KNOB_EXTRA == {"qt": (IMPLICIT_QT,)}  # the catalog schema's values beyond Table 1
+
+def atlas_layout(knobs: Knobs) -> int:
+    """The atlas order: -1 the trained one (explicit UVs), else Draco's coder's."""
+    return coder(knobs.draco_cl) if knobs.implicit else -1
 
 
-def knob_values(name: str) -> tuple[int, ...]:
-    """Every value of a knob: its Table 1 range and ``KNOB_EXTRA``'s, ascending."""
-    lo, hi = KNOB_RANGES[name]
-    return tuple(sorted({*range(lo, hi + 1), *KNOB_EXTRA.get(name, ())}))
+def texture_key(knobs: Knobs) -> tuple[int, int, int, int, int]:
+    """What determines the feat0/feat1 blobs: (bd, cf, cs, png_cl, layout)."""
+    return (knobs.bd, knobs.cf, knobs.cs, knobs.png_cl, atlas_layout(knobs))
 
 
-#: The MobileNeRF baseline's encoding: 8 bits, libpng defaults at zlib level 9 (all filters,
-#: default strategy), Draco at the top of Table 1's ranges.
-BASELINE_ENCODING: Mapping[str, int] = MappingProxyType(
-    {"bd": 8, "cf": 10, "cs": 0, "png_cl": 9, "qp": 14, "qt": 14, "draco_cl": 6}
-)
-
-#: Blob roles of a variant and their Content-Type. Draco has no registered media type
-#: (google/draco#761); ``application/vnd.google.draco`` is the name file-type detectors use.
-MEDIA_TYPES: Mapping[str, str] = MappingProxyType(
-    {
-        "geometry": "application/vnd.google.draco",
-        "feat0": "image/png",
-        "feat1": "image/png",
-        "mlp": "application/json",
-    }
-)
-
-_FIELDS = ("width", *KNOB_RANGES)
-_PREFIX = {
-    "width": "w",
-    "bd": "bd",
-    "cf": "cf",
-    "cs": "cs",
-    "png_cl": "pl",
-    "qp": "qp",
-    "qt": "qt",
-    "draco_cl": "dl",
-}
-_ID_RE = re.compile("-".join(f"{_PREFIX[k]}(?P<{k}>0|[1-9][0-9]*)" for k in _FIELDS), re.ASCII)
-_ID_MAX_LEN = 64
-_ID_EXAMPLE = "w16-bd4-cf5-cs1-pl9-qp11-qt12-dl6"
+def geometry_key(knobs: Knobs) -> tuple[int, int, int]:
+    """What determines the geometry blob: (qp, qt, draco_cl)."""
+    return (knobs.qp, knobs.qt, knobs.draco_cl)
 
 
-def _int_knob(name: str, value: Any) -> int:
-    if isinstance(value, bool) or not isinstance(value, int | np.integer):
-        raise InputError(f"knob {name} must be an integer, got {value!r}")
-    value = int(value)
-    if name == "width":
-        if value < 1:
-            raise InputError(f"knob width must be a positive MLP width, got {value}")
-        return value
-    lo, hi = KNOB_RANGES[name]
-    if not lo <= value <= hi and value not in KNOB_EXTRA.get(name, ()):
-        extra = "".join(f" or {v}" for v in KNOB_EXTRA.get(name, ()))
-        raise InputError(
-            f"knob {name}={value} is outside its range {lo}..{hi} (paper Table 1){extra}"
-        )
-    return value
-
-
-@dataclass(frozen=True)
-class Knobs:
-    """One variant's encoding (paper §3.2.2, Table 1); ``id`` names it in catalogs and URLs."""
-
-    width: int  #: MLP hidden width (paper §3.1.1); one of the model's widths
-    bd: int  #: feature bit depth, 1-8 (paper §3.1.2)
-    cf: int  #: PNG row filter: index into ``PNG_FILTERS``, 0-10
-    cs: int  #: zlib strategy, 0-4 (``ZLIB_STRATEGIES``)
-    png_cl: int  #: zlib level, 0-9
-    qp: int  #: Draco position quantization bits, 6-14
-    qt: int  #: Draco texture-coordinate quantization bits, 10-14; 0: none (implicit texels)
-    draco_cl: int  #: Draco compression level, 0-6
-
-    def __post_init__(self) -> None:
-        for name in _FIELDS:
-            object.__setattr__(self, name, _int_knob(name, getattr(self, name)))
-
-    @property
-    def id(self) -> str:
-        """``w16-bd4-cf5-cs1-pl9-qp11-qt12-dl6``: canonical, parsed back by ``from_id``."""
-        return "-".join(f"{_PREFIX[k]}{getattr(self, k)}" for k in _FIELDS)
-
-    @classmethod
-    def from_id(cls, text: str) -> Knobs:
-        m = _ID_RE.fullmatch(text) if isinstance(text, str) and len(text) <= _ID_MAX_LEN else None
-        if m is None:
-            raise InputError(f"{text!r:.80} is not a variant id; expected e.g. {_ID_EXAMPLE}")
-        return cls(**{k: int(v) for k, v in m.groupdict().items()})
-
-    @property
-    def implicit(self) -> bool:
-        """No texture coordinates: the decoder's triangle k samples texel k."""
-        return self.qt == IMPLICIT_QT
-
-    @property
-    def layout(self) -> int:
-        """The atlas order: -1 the trained one (explicit UVs), else Draco's coder's."""
-        return coder(self.draco_cl) if self.implicit else -1
-
-    @property
-    def texture_key(self) -> tuple[int, int, int, int, int]:
-        """What determines the feat0/feat1 blobs: (bd, cf, cs, png_cl, layout)."""
-        return (self.bd, self.cf, self.cs, self.png_cl, self.layout)
-
-    @property
-    def geometry_key(self) -> tuple[int, int, int]:
-        """What determines the geometry blob: (qp, qt, draco_cl)."""
-        return (self.qp, self.qt, self.draco_cl)
-
-    @property
-    def quality_key(self) -> tuple[int, int, int, int]:
-        """What changes the decoded pixels: (width, bd, qp, qt); see the module docstring."""
-        return (self.width, self.bd, self.qp, self.qt)
-
-    def as_dict(self) -> dict[str, int]:
-        """The seven Table 1 knobs (width is kept by whoever groups variants per width)."""
-        return {k: getattr(self, k) for k in KNOB_RANGES}
-
-    @classmethod
-    def from_dict(cls, width: int, d: Mapping[str, Any]) -> Knobs:
-        if not isinstance(d, Mapping) or set(d) != set(KNOB_RANGES):
-            got = sorted(map(str, d)) if isinstance(d, Mapping) else type(d).__name__
-            raise InputError(
-                f"knob record must have exactly the keys {list(KNOB_RANGES)}, got {got}"
-            )
-        return cls(width=width, **{k: d[k] for k in KNOB_RANGES})
-
-
-def baseline_knobs(width: int) -> Knobs:
-    """The MobileNeRF baseline encoding (``BASELINE_ENCODING``) at ``width``."""
-    return Knobs.from_dict(width, BASELINE_ENCODING)
+def quality_key(knobs: Knobs) -> tuple[int, int, int, int]:
+    """What changes the decoded pixels: (width, bd, qp, qt); see the module docstring."""
+    return (knobs.width, knobs.bd, knobs.qp, knobs.qt)
 
 
 def check_width(knobs: Knobs, widths: Sequence[int]) -> None:
@@ -242,11 +114,16 @@ ZLIB_STRATEGIES = ("default", "filtered", "huffman-only", "rle", "fixed")
 _PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 
 
-def encode_png(rgba: U8, cf: int, cs: int, level: int) -> bytes:
+def encode_feature_png(rgba: U8, cf: int, cs: int, level: int) -> bytes:
     """A standard RGBA8 PNG of ``rgba`` (H, W, 4) uint8 via libpng: row filter
     ``PNG_FILTERS[cf]``, zlib strategy ``cs``, zlib level ``level``. Lossless at every
-    setting; no palette or bit-depth reduction."""
-    cf, cs, level = _int_knob("cf", cf), _int_knob("cs", cs), _int_knob("png_cl", level)
+    setting; no palette or bit-depth reduction.
+
+    Images that are not feature textures (datasets, renders) go through
+    :func:`nerfhub.offline.data.images.encode_png` (Pillow); this one exists because the
+    CF and CS knobs need libpng's filter sets and zlib strategies, which Pillow does not
+    expose, and a published texture's bytes (its blob name) are libpng's."""
+    cf, cs, level = check_knob("cf", cf), check_knob("cs", cs), check_knob("png_cl", level)
     a = np.asarray(rgba)
     if a.dtype != np.uint8 or a.ndim != 3 or a.shape[2] != 4 or 0 in a.shape:
         raise InputError(
@@ -268,7 +145,7 @@ def decode_png(data: bytes) -> U8:
     if data[24] != 8 or data[25] != 6:
         raise InputError(
             f"expected an 8-bit RGBA PNG (bit depth 8, colour type 6), got bit depth "
-            f"{data[24]}, colour type {data[25]}; re-encode it with encode_png"
+            f"{data[24]}, colour type {data[25]}; re-encode it with encode_feature_png"
         )
     try:
         with Image.open(io.BytesIO(data), formats=["PNG"]) as im:
@@ -288,7 +165,7 @@ def decode_png(data: bytes) -> U8:
 
 def at_bits(atlas: FeatureAtlas, bd: int) -> FeatureAtlas:
     """The atlas truncated to its top ``bd`` bits (itself at 8)."""
-    return atlas if _int_knob("bd", bd) == 8 else truncate_bits(atlas, bd)
+    return atlas if check_knob("bd", bd) == 8 else truncate_bits(atlas, bd)
 
 
 def encode_textures(
@@ -296,7 +173,7 @@ def encode_textures(
 ) -> tuple[bytes, bytes]:
     """(feat0.png, feat1.png) of the atlas truncated to ``bd`` bits (paper §3.1.2)."""
     a = at_bits(atlas, bd)
-    return encode_png(a.feat0, cf, cs, level), encode_png(a.feat1, cf, cs, level)
+    return encode_feature_png(a.feat0, cf, cs, level), encode_feature_png(a.feat1, cf, cs, level)
 
 
 def layout_atlas(rep: Representation, layout: int, geometry: bytes | None = None) -> FeatureAtlas:
@@ -320,8 +197,8 @@ def same_bytes_level(qt: int, level: int) -> int:
     attributes (speed ≥ 6) and the prediction-degree traversal (speed 0). Levels 1 and 2
     (speeds 9, 8) fall on the same side of every one; with positions alone (``qt`` 0: no
     second attribute, so the connectivity threshold does not apply) so do 4 and 5. Byte
-    identity checked on lego's and fern's meshes at six (QP, QT) (2026-12-21) and on the test
-    scene's in ``tests/offline/profile/test_profiler.py``."""
+    identity is tested on the test scene's mesh in ``tests/offline/profile/test_profiler.py``
+    (docs/facts.md § DracoPy)."""
     if level == 2:
         return 1
     if level == 5 and qt == IMPLICIT_QT:
@@ -333,7 +210,7 @@ def encode_geometry(mesh: Mesh, qp: int, qt: int, level: int) -> bytes:
     """Draco bytes of positions (``qp`` bits) and texture coordinates (``qt`` bits; none
     for ``qt`` 0), no normals. Draco may merge identical (position, uv) vertices and
     reorder vertices and triangles; the set of oriented triangles is what it keeps."""
-    qp, qt, level = _int_knob("qp", qp), _int_knob("qt", qt), _int_knob("draco_cl", level)
+    qp, qt, level = check_knob("qp", qp), check_knob("qt", qt), check_knob("draco_cl", level)
     if mesh.n_faces == 0:
         raise InputError("cannot Draco-encode a mesh without triangles")
     if qt == IMPLICIT_QT:
@@ -345,7 +222,7 @@ def encode_geometry(mesh: Mesh, qp: int, qt: int, level: int) -> bytes:
                 mesh.faces,
                 quantization_bits=qp,
                 compression_level=level,
-                tex_coord=mesh.uvs.astype(np.float64),  # DracoPy wants float64 (FACTS)
+                tex_coord=mesh.uvs.astype(np.float64),  # DracoPy wants float64 (docs/facts.md)
                 tex_coord_quantization_bits=qt,
                 preserve_order=False,
             )
@@ -399,10 +276,10 @@ def quantized_mesh(mesh: Mesh, qp: int, qt: int) -> Mesh:
     same at every level). For ``qt`` > 0: what level 0 decodes — the triangles in the
     original order, each from the same first corner, every value quantized as Draco does
     (``draco_dequantized``: equal, value for value, to decoding a level-0 encode, which it
-    replaces: that encode and decode were 11 % of a cold fern profile's CPU, 2026-12-21).
+    replaces, so profiling renders a geometry without a codec round trip).
     For ``qt`` 0: the decoded positions in the original triangle order with the original
     UVs, which renders as the decoder's mesh on its atlas (``layout.quantized_original``)."""
-    qp, qt = _int_knob("qp", qp), _int_knob("qt", qt)
+    qp, qt = check_knob("qp", qp), check_knob("qt", qt)
     if qt == IMPLICIT_QT:
         return quantized_original(mesh, qp)
     if mesh.n_faces == 0:
@@ -424,7 +301,7 @@ def _json_floats(a: NDArray[np.float32]) -> list[Any]:
 def encode_mlp(weights: MLPWeights, *, width: int, bits: int, finetuned: bool) -> bytes:
     """MobileNeRF's ``mlp.json`` (``0_weights`` [in][out] … ``2_bias``, ``obj_num``) plus
     ``width``, ``bits``, ``finetuned``; compact, sorted keys, exact float32 round trip."""
-    if _int_knob("width", width) != weights.width:
+    if check_knob("width", width) != weights.width:
         raise InputError(f"MLP has width {weights.width}, not the variant's width {width}")
     record: dict[str, Any] = {
         "0_weights": _json_floats(weights.w0),
@@ -435,7 +312,7 @@ def encode_mlp(weights: MLPWeights, *, width: int, bits: int, finetuned: bool) -
         "2_bias": _json_floats(weights.b2),
         "obj_num": 1,
         "width": width,
-        "bits": _int_knob("bd", bits),
+        "bits": check_knob("bd", bits),
         "finetuned": bool(finetuned),
     }
     text = json.dumps(record, sort_keys=True, separators=(",", ":"), allow_nan=False)
@@ -463,10 +340,10 @@ def variant_mlp(rep: Representation, width: int, bits: int) -> tuple[MLPWeights,
 
 # -- whole variants ---------------------------------------------------------------------
 def encode_variant(rep: Representation, knobs: Knobs) -> dict[str, bytes]:
-    """All four blobs of a variant by role (``MEDIA_TYPES``' keys)."""
+    """All four blobs of a variant by role (``BLOB_ROLES``)."""
     check_width(knobs, rep.widths)
     geometry = encode_geometry(rep.mesh, knobs.qp, knobs.qt, knobs.draco_cl)
-    atlas = layout_atlas(rep, knobs.layout, geometry)
+    atlas = layout_atlas(rep, atlas_layout(knobs), geometry)
     feat0, feat1 = encode_textures(atlas, knobs.bd, knobs.cf, knobs.cs, knobs.png_cl)
     weights, finetuned = variant_mlp(rep, knobs.width, knobs.bd)
     return {

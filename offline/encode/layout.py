@@ -4,8 +4,8 @@ Beyond the paper (its Table 1 always ships Draco texture coordinates, ``qt`` 10-
 representation gives every triangle one texel of the atlas, so a triangle's three vertices
 carry the same UV, unshared: Draco then cannot merge any vertex and codes ~3 positions and
 3 UVs per triangle. Without the UVs, Draco merges the duplicated positions into a connected
-mesh and its edgebreaker coder works as intended (lego at the default preset, 109,955
-triangles: 270.6 KB → 92.6 KB at qp 8, 408.9 KB → 230.3 KB at qp 14).
+mesh and its edgebreaker coder works as intended, and the geometry shrinks by a large
+factor (docs/results/profiling.md § With implicit texel addressing (QT 0)).
 
 The rule a decoder follows (docs/formats.md "Implicit texel addressing"): **the k-th
 triangle of the decoded mesh samples texel k** of the atlas, texel k being row
@@ -34,8 +34,6 @@ from nerfhub.errors import InputError
 from nerfhub.offline.scene.atlas import FeatureAtlas
 from nerfhub.offline.scene.mesh import Mesh
 
-#: the ``qt`` knob value meaning "no texture coordinates" (``Knobs.qt``)
-IMPLICIT_QT = 0
 #: the matching's candidates per decoded triangle (nearest original centroids)
 _CANDIDATES = 8
 _CHUNK = 16384

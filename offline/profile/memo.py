@@ -23,15 +23,16 @@ from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any, TypeVar
 
+from nerfhub.cache.knobs import Knobs
 from nerfhub.errors import InputError
 from nerfhub.offline.encode.encoders import (
-    Knobs,
     at_bits,
+    encode_feature_png,
     encode_geometry,
     encode_mlp,
-    encode_png,
     layout_atlas,
     same_bytes_level,
+    texture_key,
     variant_mlp,
 )
 from nerfhub.offline.encode.layout import face_texels
@@ -120,8 +121,8 @@ class VariantCosts:
         self._implicit: bool | None = None
         self._atlases: dict[tuple[int, int], FeatureAtlas] = {}
         #: the sizes this process has read or written, by memo key: a size never changes
-        #: for its key, and the exact front alone reads ~170k of them (a diskcache read is
-        #: ~50 µs: 8.7 s of the CI scene's exact profile, 2026-12-17)
+        #: for its key, and the exact front alone reads a great many of them (each a
+        #: diskcache read otherwise)
         self._sizes: dict[str, int] = {}
 
     @property
@@ -148,11 +149,13 @@ class VariantCosts:
 
     def _encode_textures(self, bd: int, cf: int, cs: int, level: int, layout: int) -> int:
         a = self._atlas(layout, bd)
-        return len(encode_png(a.feat0, cf, cs, level)) + len(encode_png(a.feat1, cf, cs, level))
+        return len(encode_feature_png(a.feat0, cf, cs, level)) + len(
+            encode_feature_png(a.feat1, cf, cs, level)
+        )
 
     def texture_bytes(self, bd: int, cf: int, cs: int, level: int, layout: int = -1) -> int:
         """feat0 + feat1 bytes; ``layout`` -1: the trained atlas order, 0/1: Draco's
-        sequential / edgebreaker order (implicit texel addressing, ``Knobs.layout``)."""
+        sequential / edgebreaker order (implicit texel addressing, ``atlas_layout``)."""
         return self._size(
             self._texture_key(bd, cf, cs, level, layout),
             lambda: self._encode_textures(bd, cf, cs, level, layout),
@@ -175,12 +178,10 @@ class VariantCosts:
 
     def prefetch_textures(self, knobs: Sequence[Knobs], threads: int = 2) -> int:
         """Encode the textures of ``knobs`` the memo does not hold yet, ``threads`` at a
-        time (libpng and zlib run without the GIL: in-process profiling on 2 cores left
-        one idle while it encoded, ~60 % of its time); returns how many were encoded.
+        time (libpng and zlib run without the GIL, so no core idles while another
+        encodes); returns how many were encoded.
         The sizes are the ones ``texture_bytes`` would compute, one by one."""
-        return self.prefetch_texture_keys(
-            [(k.bd, k.cf, k.cs, k.png_cl, k.layout) for k in knobs], threads
-        )
+        return self.prefetch_texture_keys([texture_key(k) for k in knobs], threads)
 
     def prefetch_texture_keys(
         self, keys: Sequence[tuple[int, int, int, int, int]], threads: int = 2
@@ -191,9 +192,8 @@ class VariantCosts:
     def prefetch(self, knobs: Sequence[Knobs], threads: int = 2) -> int:
         """Encode the textures and geometries of ``knobs`` the memo lacks, ``threads`` at a
         time in one pool; returns how many encodes ran. Draco releases the GIL as libpng
-        does: fern's 272k-triangle mesh, 4 encodes in 2 threads 3.5 s against 6.3 s one by
-        one (2026-12-17), and geometry encodes were a third of a cold width-64 search."""
-        todo = self._texture_todo([(k.bd, k.cf, k.cs, k.png_cl, k.layout) for k in knobs])
+        does, and geometry encodes are a large part of a cold search."""
+        todo = self._texture_todo([texture_key(k) for k in knobs])
         for k in knobs:
             key = self._geometry_key(k.qp, k.qt, k.draco_cl)
             if key not in todo and not self._has_size(key):
@@ -251,7 +251,7 @@ class VariantCosts:
     def size(self, k: Knobs) -> int:
         """Total bytes a client downloads for the variant (texture + geometry + MLP)."""
         return (
-            self.texture_bytes(k.bd, k.cf, k.cs, k.png_cl, k.layout)
+            self.texture_bytes(*texture_key(k))
             + self.geometry_bytes(k.qp, k.qt, k.draco_cl)
             + self.mlp_bytes(k.width, k.bd)
         )

@@ -24,9 +24,9 @@ from typing import Any
 
 import numpy as np
 
+from nerfhub.cache.knobs import Knobs, baseline_knobs
 from nerfhub.errors import InputError
 from nerfhub.offline.data.camera import Camera
-from nerfhub.offline.encode.encoders import Knobs, baseline_knobs
 from nerfhub.offline.profile.memo import Memo, VariantCosts, memo_folder, representation_fingerprint
 from nerfhub.offline.profile.pareto import Indicators, thin_front
 from nerfhub.offline.profile.quality import (
@@ -48,20 +48,11 @@ from nerfhub.offline.profile.search import (
     texture_grid,
     warm_start_rows,
 )
-from nerfhub.offline.runtime.distributed import Jobs, report
+from nerfhub.offline.runtime.distributed import IN_PROCESS_UP_TO_CPUS, Jobs, report
 from nerfhub.offline.scene.representation import Representation
 
 #: the most variants a width keeps in the store (issue 4: ≤ 60 per width)
 MAX_VARIANTS = 60
-
-
-#: up to this many CPUs the default profiles every width in this process: its texture
-#: encodes already run two at a time in threads and the search scores PSNR only, so two
-#: worker processes only contend for the same two cores — side by side on 2 shared cores
-#: (2026-12-17, ``ProfileConfig(workers=W)``): lego (110k triangles, 6 generations) 476 s
-#: in-process against 591 s with 2 workers, the built-in scene (20 generations) 123 s
-#: against 161 s; the CI-sized test scene built in 43.0 / 50.1 s against 52.0 / 63.3 s
-IN_PROCESS_UP_TO_CPUS = 2
 
 
 @contextmanager
@@ -69,11 +60,10 @@ def one_blas_thread() -> Iterator[None]:
     """Profiling's arithmetic on one BLAS thread, in this process and in every worker.
 
     OpenBLAS's float32 matrix products (the MLP of every quality score and reference
-    render) round differently with the thread count on some CPUs (an AMD EPYC VM,
-    2026-12-20: PSNRs 1e-9 dB apart), and Dask's workers run on one thread while this
-    process has every core: a profile must not depend on where its jobs ran (resumed,
-    re-run on a lost worker, in-process or on a cluster). One thread costs ~8 % of a
-    score's time (8 fern scores: 1.94 → 2.13 s)."""
+    render) round differently with the thread count on some CPUs (docs/facts.md), and
+    Dask's workers run on one thread while this process has every core: a profile must not
+    depend on where its jobs ran (resumed, re-run on a lost worker, in-process or on a
+    cluster). One thread costs a little of a score's time."""
     from threadpoolctl import threadpool_limits
 
     with threadpool_limits(limits=1, user_api="blas"):

@@ -267,10 +267,8 @@ class QualityEvaluator:
 
     def _per_view(self, fn: Callable[[int], T]) -> list[T]:
         """``fn`` of every view index, ``threads`` views at a time, in view order. Pass 2
-        is numpy gathers, reductions and one-thread BLAS products, which release the GIL:
-        fern's 10 views, 18 scores one view at a time 3.4 s (width 16) and 5.8 s (width 64),
-        two at a time 1.8 and 3.2 s, the same PSNRs to the bit (2026-12-21); one score after
-        another was a quarter of a cold fern profile, on one of the two cores."""
+        is numpy gathers, reductions and one-thread BLAS products, which release the GIL,
+        so views in threads give the same PSNRs to the bit in less time."""
         views = range(len(self.cameras))
         if self._threads <= 1 or len(views) <= 1:
             return [fn(i) for i in views]
@@ -294,8 +292,8 @@ class QualityEvaluator:
         """Mean PSNR/SSIM over the views vs the references (and vs ground truth).
 
         ``with_ssim=False`` leaves both SSIMs None: SSIM's five Gaussian-filtered maps per
-        image pair were two thirds of profiling's time (the built-in scene, 8 generations:
-        109 of 162 s of quality), and NSGA-II ranks by PSNR only (paper §3.3.2)."""
+        image pair are most of a quality score's time, and NSGA-II ranks by PSNR only
+        (paper §3.3.2)."""
         shade = self._shader(width, bits, geometry)
         gt = self.ground_truth
 

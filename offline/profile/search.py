@@ -27,9 +27,9 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from nerfhub.cache.knobs import IMPLICIT_QT, KNOB_NAMES, KNOB_RANGES, Knobs, knob_values
 from nerfhub.errors import InputError
-from nerfhub.offline.encode.encoders import KNOB_RANGES, Knobs, knob_values
-from nerfhub.offline.encode.layout import IMPLICIT_QT
+from nerfhub.offline.encode.encoders import atlas_layout
 from nerfhub.offline.profile.memo import VariantCosts
 from nerfhub.offline.profile.pareto import (
     Indicators,
@@ -41,7 +41,7 @@ from nerfhub.offline.profile.pareto import (
 from nerfhub.offline.profile.quality import QualityScore
 
 #: the order of the decision variables (Table 1 without the width, which is fixed per run)
-KNOB_ORDER = ("bd", "cf", "cs", "png_cl", "qp", "qt", "draco_cl")
+KNOB_ORDER = KNOB_NAMES
 #: each decision variable is an index into its knob's values (Table 1's range, and for
 #: ``qt`` the implicit texel addressing 0 before it: ``knob_values``)
 KNOB_VALUES = {k: knob_values(k) for k in KNOB_ORDER}
@@ -78,9 +78,9 @@ def exchange_rows(
     ``(BD, QP, QT)`` this width never evaluated, in key order (``widths``: per width, its
     evaluated knobs, sizes and PSNRs).
 
-    Beyond the paper. The searches leave each width's front a sample: lego's warm-started
-    width 48 never tried ``(4, 10, 0)``, which width 32 found on its front and which makes
-    width 48's smallest variant at the baseline's quality 452 kB instead of 481 kB. Texture
+    Beyond the paper. The searches leave each width's front a sample: one width may never
+    try a quality key that another found on its front and that would make its own smallest
+    variant at the baseline's quality smaller (docs/profiling.md § The search). Texture
     and geometry sizes are the same at every width (the memo has them), so a transferred
     configuration costs one quality score of its key — a handful per width."""
     keys = {w: {(k.bd, k.qp, k.qt) for k in kn} for w, (kn, _, _) in widths.items()}
@@ -139,8 +139,8 @@ class SearchConfig:
     #: the one before it (``warm_start_rows``) instead of a random population. A width's
     #: good knobs are mostly good for its neighbour (the knobs set texture and geometry
     #: encodings that every width shares), so the later widths settle in about half the
-    #: generations: lego's cold profile 329 → 217 s, fern's 1,049 → 848 s, hypervolumes
-    #: within −0.5 % .. +0.1 % of the independent searches (2026-12-21, docs/profiling.md).
+    #: generations at hypervolumes close to the independent searches' (docs/profiling.md
+    #: § The search).
     #: False restores the paper's independent (and parallel) widths (``--cold-widths``).
     warm_start: bool = True
     #: beyond the paper: after the searches, every width also scores the configurations
@@ -232,7 +232,7 @@ def _problem_class() -> type:
 
 
 def nsga2(pop_size: int, start: NDArray[np.int64] | None = None) -> Any:
-    """NSGA-II for integer knobs (FACTS: pymoo 0.6 with rounding repair), from a random
+    """NSGA-II for integer knobs (pymoo with rounding repair, docs/facts.md § pymoo), from a random
     first population or from the rows ``start`` (``initial_rows``)."""
     from pymoo.algorithms.moo.nsga2 import NSGA2
     from pymoo.operators.crossover.sbx import SBX
@@ -346,8 +346,8 @@ def polish(width: int, costs: VariantCosts, seen: Evaluated, slack: float, threa
     ``(width, BD, QP, QT)`` only, and size is a sum of a texture part over
     ``(BD, CF, CS, PNG-CL, layout)`` and a geometry part over ``(QP, QT, Draco-CL)``
     (the exact front's separability, below). NSGA-II finds the quality keys well but
-    leaves bytes on the size-only knobs: on the CI scene's width 48 its smallest variant
-    was 45.5 kB where the same key takes 42.7 kB, 9 % of the exact hypervolume.
+    leaves bytes on the size-only knobs: its smallest variant of a quality key can be
+    several percent larger than the key allows (docs/profiling.md § The search).
 
     For every quality key whose best seen size cut by ``slack`` would be non-dominated:
     (1) its parts are recombined from what the search encoded — the smallest texture seen
@@ -355,9 +355,9 @@ def polish(width: int, costs: VariantCosts, seen: Evaluated, slack: float, threa
     only); (2) for the ``(BD, layout)`` of the keys then on the front, every PNG filter
     is tried with the smallest texture's strategy and level (≤ 10 texture encodes each,
     ``threads`` at a time), and (1) is repeated. A configuration smaller than its key's
-    best is added with the key's memoized quality: no rendering. A full coordinate
-    descent over all four size-only knobs found no more on the CI scene and cost fern's
-    width-64 search 309 s of texture encodes. Returns how many were added."""
+    best is added with the key's memoized quality: no rendering. (A full coordinate
+    descent over the four size-only knobs finds no more and costs many more texture
+    encodes.) Returns how many were added."""
     best: dict[tuple[int, int, int], tuple[int, Knobs, QualityScore]] = {}
     for k, size, score in zip(seen.knobs, seen.sizes, seen.scores, strict=True):
         key = (k.bd, k.qp, k.qt)
@@ -379,7 +379,7 @@ def polish(width: int, costs: VariantCosts, seen: Evaluated, slack: float, threa
     textures: dict[tuple[int, int], set[tuple[int, int, int]]] = {}
     levels: dict[tuple[int, int], set[int]] = {}
     for k in seen.knobs:
-        textures.setdefault((k.bd, k.layout), set()).add((k.cf, k.cs, k.png_cl))
+        textures.setdefault((k.bd, atlas_layout(k)), set()).add((k.cf, k.cs, k.png_cl))
         levels.setdefault((k.qp, k.qt), set()).add(k.draco_cl)
 
     def smallest_texture(bd: int, layout: int) -> tuple[int, int, int] | None:
@@ -393,7 +393,7 @@ def polish(width: int, costs: VariantCosts, seen: Evaluated, slack: float, threa
         for bd, qp, qt in near:
             cands = []
             for cl in sorted(levels[(qp, qt)]):
-                layout = Knobs(width, bd, 0, 0, 0, qp, qt, cl).layout
+                layout = atlas_layout(Knobs(width, bd, 0, 0, 0, qp, qt, cl))
                 tex = smallest_texture(bd, layout)
                 if tex is not None:
                     cands.append(Knobs(width, bd, *tex, qp, qt, cl))
@@ -408,7 +408,7 @@ def polish(width: int, costs: VariantCosts, seen: Evaluated, slack: float, threa
 
     added = recombine()
     pts = seen.points()
-    on_front = sorted({(seen.knobs[i].bd, seen.knobs[i].layout) for i in front_indices(pts)})
+    on_front = sorted({(seen.knobs[i].bd, atlas_layout(seen.knobs[i])) for i in front_indices(pts)})
     trials = []
     for bd, layout in on_front:
         tex = smallest_texture(bd, layout)
@@ -475,7 +475,7 @@ def exact_front(width: int, costs: VariantCosts) -> ExactFront:
             best: tuple[int, Knobs] | None = None
             for cl in knob_values("draco_cl"):
                 k0 = Knobs(width, bd, 0, 0, 0, qp, qt, cl)
-                _, tex = best_tex[(bd, k0.layout)]
+                _, tex = best_tex[(bd, atlas_layout(k0))]
                 k = Knobs(width, bd, tex[1], tex[2], tex[3], qp, qt, cl)
                 size = costs.size(k)
                 if best is None or size < best[0]:

@@ -1,30 +1,42 @@
 """The whole offline chain for one scene: train → bake → fine-tune → profile → store.
 
-``nerfhub build`` (DESIGN §4). Everything lives in the scene's work folder, ``work/NAME/``
-inside the store: ``train/`` (the training run: model, baseline, checkpoints; resumable)
-and ``profile/`` (the evaluation memo, G-buffers, plots, the last report). Each stage
-resumes after a crash or Ctrl-C: training from its checkpoints, profiling from its memo;
-the catalog is published last, atomically. The independent jobs (per width: SMF, the
-baseline, NSGA-II) run on a Dask cluster or local worker processes
+``build_scene`` is what ``nerfhub build`` and ``nerfhub demo`` run; ``profile_stored``
+alone is ``nerfhub profile`` (docs/architecture.md). Everything lives in the scene's work
+folder, ``work/NAME/`` inside the store: ``train/`` (the training run: model, baseline,
+checkpoints; resumable) and ``profile/`` (the evaluation memo, G-buffers, plots, the last
+report). Each stage resumes after a crash or Ctrl-C: training from its checkpoints,
+profiling from its memo; the catalog is published last, atomically. The independent jobs
+(per width: SMF, the baseline, NSGA-II) run on a Dask cluster or local worker processes
 (``offline/runtime/distributed.py``); only this process writes the store.
 """
 
 from __future__ import annotations
 
 import json
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
 from nerfhub.atomic import atomic_write_text
 from nerfhub.cache.schema import check_scene_name
 from nerfhub.errors import InputError
-from nerfhub.offline.profile.profiler import ProfileConfig, SceneProfile, profile_scene
+from nerfhub.offline.profile.profiler import (
+    ProfileConfig,
+    ProgressFn,
+    SceneProfile,
+    profile_scene,
+)
 from nerfhub.offline.runtime.distributed import Jobs
 from nerfhub.offline.scene.representation import Representation
+from nerfhub.offline.train.pipeline import Progress, format_report, train_scene
+from nerfhub.offline.train.presets import TrainConfig
+
+#: the stages ``build_scene`` announces to its ``on_stage`` hook, in order
+STAGES = ("train", "profile")
 
 
 def scene_work(store: Path | str, name: str) -> Path:
+    """The work folder of scene ``name`` in ``store`` (``InputError`` for a bad name)."""
     return Path(store) / "work" / check_scene_name(name)
 
 
@@ -97,9 +109,9 @@ def profile_stored(
     config: ProfileConfig,
     *,
     report_path: Path | str | None = None,
-    progress: Callable[[str, int, int], None] | None = None,
+    progress: ProgressFn | None = None,
     log: Callable[[str], None] = print,
-    provenance: dict[str, Any] | None = None,
+    provenance: Mapping[str, Any] | None = None,
     jobs: Jobs | None = None,
 ) -> dict[str, Any]:
     """(Re)profile a trained scene of the store, encode its variants, publish the catalog.
@@ -159,3 +171,98 @@ def profile_stored(
     if report_path is not None:
         atomic_write_text(report_path, text)
     return report
+
+
+def build_scene(
+    data_dir: Path | str,
+    store: Path | str,
+    name: str,
+    training: TrainConfig,
+    profiling: ProfileConfig,
+    *,
+    restart: bool = False,
+    jobs: Jobs | None = None,
+    report_path: Path | str | None = None,
+    provenance: Mapping[str, Any] | None = None,
+    train_progress: Progress | None = None,
+    profile_progress: ProgressFn | None = None,
+    log: Callable[[str], None] = print,
+    on_stage: Callable[[str], None] | None = None,
+) -> dict[str, Any]:
+    """Train ``data_dir`` into the store's work folder for ``name``, profile every width and
+    publish the catalog (``profile_stored``); returns the profiling report with the
+    training report under ``training`` (also written to ``report_path`` when given).
+
+    Rerun after a crash or Ctrl-C, it resumes: training from its checkpoints (unless
+    ``restart``), profiling from its memo. ``provenance`` goes into the catalog (default:
+    the preset and ``data_dir``); ``on_stage`` hears each of ``STAGES`` as it starts.
+    """
+    work = scene_work(store, name)
+    if on_stage is not None:
+        on_stage("train")
+    trained = train_scene(
+        data_dir,
+        work / "train",
+        training,
+        restart=restart,
+        progress=train_progress,
+        log=log,
+        jobs=jobs,
+    )
+    log(format_report(trained))
+    if on_stage is not None:
+        on_stage("profile")
+    profiled = profile_stored(
+        store,
+        name,
+        profiling,
+        report_path=report_path,
+        progress=profile_progress,
+        log=log,
+        provenance={"preset": training.preset, "dataset": str(data_dir)}
+        if provenance is None
+        else provenance,
+        jobs=jobs,
+    )
+    report = dict(profiled, training=trained)
+    if report_path is not None:
+        atomic_write_text(report_path, json.dumps(report, indent=1))
+    return report
+
+
+def format_summary(report: Mapping[str, Any]) -> str:
+    """The lines ``nerfhub build``, ``profile`` and ``demo`` print at the end: the baseline,
+    each width's search and its smallest variant at baseline quality, the catalog, the plots."""
+    b = report["baseline"]
+    lines = [f"baseline: {b['size_bytes'] / 1e6:.3f} MB, {b['psnr_db']:.2f} dB vs reference"]
+    for w, r in report["widths"].items():
+        ex = r["exact_hypervolume"]
+        ratio = f", {r['hypervolume_ratio']:.4f} of exact" if ex else ""
+        small = r["smallest_at_baseline_quality"]
+        at = (
+            f"; smallest at baseline quality {small['size_bytes'] / 1e6:.3f} MB "
+            f"({-100 * small['reduction'] + 0.0:+.1f} %)"
+            if small
+            else "; none at baseline quality"
+        )
+        lines.append(
+            f"width {w:>2}: {r['variants']} variants, {r['evaluations']} evaluated in "
+            f"{r['generations']} generations, {r['seconds']:.0f} s{ratio}{at}"
+        )
+    s = report["smallest_at_baseline_quality"]
+    if s:
+        change = (
+            f"{100 * s['reduction']:.1f} % smaller than"
+            if s["reduction"] >= 0
+            else f"{-100 * s['reduction']:.1f} % larger than"
+        )
+        lines.append(
+            f"smallest at baseline quality: {s['variant']} {s['size_bytes'] / 1e6:.3f} "
+            f"MB ({change} the baseline)"
+        )
+    lines.append(
+        f"catalog {report['catalog']['name']} generation "
+        f"{report['catalog']['generation']} ({report['catalog']['sha256'][:12]})"
+    )
+    lines.append(f"plots: {report['plots']['fronts']}, {report['plots']['indicators']}")
+    return "\n".join(lines)

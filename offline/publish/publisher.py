@@ -1,5 +1,5 @@
 """Storing a profiled scene: encode its Pareto variants into the blob store and publish the
-catalog (DESIGN §1.2, §3).
+catalog (docs/formats.md § Store and catalog).
 
 Only the stored Pareto variants of each width (and the baseline) are encoded (issue 4:
 "only Pareto variants are encoded into the store and listed in the catalog"). Variants share
@@ -17,15 +17,16 @@ from pathlib import Path
 from typing import Any, TypeVar
 
 from nerfhub.cache.catalog import CatalogEntry, Catalogs
-from nerfhub.cache.schema import CATALOG_SCHEMA
+from nerfhub.cache.knobs import Knobs
+from nerfhub.cache.schema import CATALOG_SCHEMA, MEDIA_TYPES
 from nerfhub.cache.store import BlobStore
 from nerfhub.offline.encode.encoders import (
-    MEDIA_TYPES,
-    Knobs,
+    atlas_layout,
     encode_geometry,
     encode_mlp,
     encode_textures,
     layout_atlas,
+    texture_key,
     variant_mlp,
 )
 from nerfhub.offline.profile.profiler import Point, SceneProfile
@@ -51,13 +52,13 @@ class _PartWriter:
     @staticmethod
     def _texture_key(k: Knobs) -> tuple[Any, ...]:
         # implicit texel addressing: the atlas in the order of these very geometry bytes
-        return ("tex", *k.texture_key, *((k.qp,) if k.implicit else ()))
+        return ("tex", *texture_key(k), *((k.qp,) if k.implicit else ()))
 
     def prepare(self, knobs: Sequence[Knobs], bar: Any = None, threads: int = 2) -> None:
         """Encode the parts of ``knobs`` not encoded yet, ``threads`` at a time (libpng,
         zlib and Draco release the GIL): the geometries, then the texture pairs (an
-        implicit atlas follows its geometry's bytes). One by one, fern's 77 variants took
-        84 s of a cold profile's 20 min on one of the two cores (2026-12-21)."""
+        implicit atlas follows its geometry's bytes), so a many-variant scene keeps every
+        core busy."""
         gkeys = list(dict.fromkeys((k.qp, k.qt, k.draco_cl) for k in knobs))
         gkeys = [g for g in gkeys if g not in self._geometry]
 
@@ -73,7 +74,7 @@ class _PartWriter:
             tkey = self._texture_key(k)
             if tkey not in self._parts and tkey not in jobs:
                 data = self._geometry[(k.qp, k.qt, k.draco_cl)]
-                jobs[tkey] = (layout_atlas(self.rep, k.layout, data), k)
+                jobs[tkey] = (layout_atlas(self.rep, atlas_layout(k), data), k)
 
         def textures(job: tuple[FeatureAtlas, Knobs]) -> tuple[bytes, bytes]:
             atlas, k = job
@@ -141,7 +142,7 @@ def _variant(point: Point, blobs: dict[str, dict[str, Any]], vid: str | None = N
 
 
 def camera_records(rep: Representation) -> list[dict[str, Any]]:
-    """The dataset's cameras, so that a viewer can reproduce any view (DESIGN §3)."""
+    """The dataset's cameras, so that a viewer can reproduce any view (docs/formats.md)."""
     out = []
     for f in rep.frames:
         c = f.camera

@@ -1,6 +1,6 @@
 """A deterministic CPU triangle rasterizer with the GPU's semantics (numba).
 
-What it reproduces of a WebGL draw of the representation (DESIGN §1.7, FACTS):
+What it reproduces of a WebGL draw of the representation (docs/facts.md § MobileNeRF's encoding):
 
 * sample points at pixel centres ``(i + 0.5, j + 0.5)``; a consistent tie-breaking rule on
   edges (the role of the GPU's top-left rule), so a pixel centre on an edge shared by two
@@ -69,9 +69,8 @@ def _setup_triangles(cam_xyz, uvs, faces, fx, fy, cx, cy, near, width, height, n
     face id (T,), pixel bbox (T,4) = col0, col1, row0, row1 (inclusive; empty if col0>col1).
     The output is in face order whatever the threads: each face's slots come from the
     prefix sum of ``_clipped_counts``, and ``n_chunks`` runs of faces are set up in
-    parallel, each writing only its own faces' slots (fern's 513k triangles at the
-    profile's 2× G-buffer, 2 cores: 83 → 20 ms a view, the same arrays bit for bit; the
-    whole rasterization 295 → 273 ms, 2026-12-21).
+    parallel, each writing only its own faces' slots, so the arrays are the same bit for
+    bit with any number of threads.
     """
     n = faces.shape[0]
     counts = _clipped_counts(cam_xyz, faces, near)

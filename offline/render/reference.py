@@ -1,8 +1,9 @@
 """The reference renderer: a representation's pixels exactly as the browser viewer draws them.
 
-DESIGN §1.7 / FACTS: deferred, nearest-sampled features, binary alpha discard, a 2×
-supersampled G-buffer averaged per output pixel, the MLP evaluated once per output pixel
-at the chosen width, blended with a white background by coverage. CPU, deterministic.
+As MobileNeRF's viewer draws (docs/facts.md § MobileNeRF's encoding): deferred,
+nearest-sampled features, binary alpha discard, a 2× supersampled G-buffer averaged per
+output pixel, the MLP evaluated once per output pixel at the chosen width, blended with a
+white background by coverage. CPU, deterministic.
 
 ``SceneRenderer`` holds one variant's decoded parts (float atlas, alpha mask, MLP) so that
 rendering many views costs only rasterization and shading.

@@ -1,6 +1,6 @@
 """Deferred shading of rasterized samples, written once for numpy and JAX.
 
-MobileNeRF's viewer (FACTS) renders in two passes: pass 1 writes, per sample of a 2×
+MobileNeRF's viewer (docs/facts.md) renders in two passes: pass 1 writes, per sample of a 2×
 supersampled G-buffer, the view direction with a coverage flag and the two feature
 texels (zero where nothing was drawn); pass 2 reads that buffer with linear filtering at
 each output pixel's centre — exactly the mean of its s×s samples — evaluates the MLP on

@@ -1,11 +1,12 @@
 """Where the offline build's independent jobs run: a Dask cluster or local worker processes.
 
-DESIGN §5: the build's jobs that do not depend on each other — per width and bit depth the
+The build's jobs that do not depend on each other — per width and bit depth the
 SMF fine-tuning (paper §3.1.2), the baseline's training, per width the NSGA-II search
 (paper §3.3.1, MLP-based parallelism) and the exact front's parts — run on a Dask
 distributed cluster when ``--scheduler ADDR`` is given (``Client(ADDR)``), on a
 ``LocalCluster`` of worker processes on this machine otherwise, and in this process with
-one worker. One code path either way: ``Jobs.submit`` and ``Jobs.gather``.
+one worker. One code path either way: ``Jobs.submit`` and ``Jobs.gather``; ``open_jobs``
+makes the choice from ``--scheduler`` and ``--workers`` (docs/deploy-dask.md).
 
 What a lost worker costs: the scheduler gives a task whose worker died to another worker
 (``distributed.scheduler.allowed-failures``, 3 by default), and ``retries`` on every
@@ -20,6 +21,7 @@ which alone writes the store and publishes the catalog, atomically.
 from __future__ import annotations
 
 import collections
+import contextlib
 import logging
 import multiprocessing
 import re
@@ -31,6 +33,12 @@ from typing import Any
 
 from nerfhub.errors import InputError
 
+#: up to this many CPUs the default (``--workers 0``) is this process: a training's or a
+#: profile's threads already fill one or two cores, and each worker process imports JAX and
+#: compiles its own steps (the comparison: docs/deploy-dask.md)
+IN_PROCESS_UP_TO_CPUS = 2
+#: the default LocalCluster's size cap (a build has at most widths × bits + 1 jobs at once)
+MAX_LOCAL_WORKERS = 16
 #: re-runs of a job that raised (a lost worker is rescheduled by the scheduler anyway)
 RETRIES = 2
 #: seconds to reach a scheduler before the address is reported unreachable
@@ -55,6 +63,31 @@ def check_address(address: str) -> str:
             "tcp://HOST:PORT, as `dask scheduler` prints)"
         )
     return f"{m['scheme'] or 'tcp'}://{m['host']}:{int(m['port'])}"
+
+
+def in_process_default(cpus: int | None = None) -> bool:
+    """Whether ``--workers 0`` means this process on a machine of ``cpus`` (default: this
+    one's) CPUs."""
+    return (multiprocessing.cpu_count() if cpus is None else cpus) <= IN_PROCESS_UP_TO_CPUS
+
+
+@contextlib.contextmanager
+def open_jobs(scheduler: str | None, workers: int) -> Iterator[Jobs | None]:
+    """Where a build's independent jobs run, open for the ``with`` block: ``scheduler``'s
+    cluster, else a LocalCluster of ``workers`` processes (0: one per CPU, at most
+    ``MAX_LOCAL_WORKERS``; this process on up to ``IN_PROCESS_UP_TO_CPUS`` CPUs), else
+    None (this process) with ``workers`` 1. Open it before writing anything, so that a bad
+    address leaves the store untouched."""
+    if scheduler is not None:
+        check_address(scheduler)
+        jobs = Jobs.open(scheduler)
+    elif workers == 1 or (workers == 0 and in_process_default()):
+        yield None
+        return
+    else:
+        jobs = Jobs.open(None, workers or min(multiprocessing.cpu_count(), MAX_LOCAL_WORKERS))
+    with jobs:
+        yield jobs
 
 
 class Jobs:

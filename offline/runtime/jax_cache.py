@@ -1,11 +1,11 @@
 """JAX's persistent compilation cache, on for every offline command and its worker processes.
 
 Training and profiling jit a few dozen steps per scene (one per grid size, batch bucket and
-MLP width). On a small scene compiling is most of the work: the test scene's training
-(``tests/offline/training_fixtures.small_config``) took 300 s with an empty cache and 88 s
-with a warm one, side by side on a busy 2-core machine (2026-12-17). A warm cache helps
-every rerun: a resumed ``nerfhub build``, a second ``nerfhub train``, each Dask worker
-after the first (they inherit the environment set here).
+MLP width). On a small scene compiling is most of the work (the test scene's training,
+``tests/offline/training_fixtures.small_config``, is several times faster with a warm
+cache). A warm cache helps every rerun: a resumed ``nerfhub build``, a second
+``nerfhub train``, each Dask worker after the first (they inherit the environment set
+here).
 
 The cache lives in ``$NERFHUB_HOME/jax-cache`` (default ``~/.cache/nerfhub/jax-cache``),
 is bounded (least recently used entries evicted past ``MAX_BYTES``, under a file lock so
@@ -21,9 +21,9 @@ import os
 import sys
 from pathlib import Path
 
-#: the cache's size bound (the test scene's training writes 81 entries, 1.2 MB in all)
+#: the cache's size bound (a scene's training writes far less)
 MAX_BYTES = 1 << 30
-#: every compilation is cached: the slow ones are few, the many ~0.3 s ones add up
+#: every compilation is cached: the slow ones are few, the many short ones add up
 MIN_COMPILE_SECONDS = 0.0
 _OFF = ("0", "off", "false", "no")
 

@@ -1,6 +1,6 @@
 """The 8-channel feature atlas: two RGBA8 images with binary alpha folded into feature 0.
 
-MobileNeRF's encoding (FACTS): features are quantized as ``round(sigmoid(f)·255)``; opacity
+MobileNeRF's encoding (docs/facts.md): features are quantized as ``round(sigmoid(f)·255)``; opacity
 is binary and folded into feature 0 as ``feat0 = clip(feat0, 1, 255)·alpha``, so a texel is
 transparent exactly when its feature 0 is 0. ``feat0`` holds features 0-3, ``feat1``
 features 4-7. Texel ``(row r, col c)`` covers UV ``[c/W, (c+1)/W) × (1-(r+1)/H, 1-r/H]``:
@@ -73,7 +73,7 @@ class FeatureAtlas:
 
 
 def bit_mask(bits: int) -> int:
-    """The byte mask keeping the top ``bits`` bits (FACTS: ``(0xFF << (8−d)) & 0xFF``)."""
+    """The byte mask keeping the top ``bits`` bits (``(0xFF << (8−d)) & 0xFF``, docs/facts.md)."""
     if not 1 <= bits <= 8:
         raise InputError(f"bit depth must be 1..8, got {bits}")
     return (0xFF << (8 - bits)) & 0xFF

@@ -68,7 +68,7 @@ class Mesh:
         """Wavefront OBJ text as MobileNeRF writes it (``v``, ``vt``, ``f a/a b/b c/c``).
 
         ``axis_swizzle`` writes vertices as (x, z, −y): MobileNeRF's synthetic-scene files
-        are Y-up for three.js (FACTS); its shader swaps the view direction back.
+        are Y-up for three.js (docs/facts.md); its shader swaps the view direction back.
         """
         v = self.vertices.astype(np.float64)
         if axis_swizzle:

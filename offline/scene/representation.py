@@ -1,4 +1,4 @@
-"""The MobileNeRF-style scene representation and its folder format (DESIGN §1.1, §3).
+"""The MobileNeRF-style scene representation and its folder format (docs/formats.md).
 
 A representation is one trained scene: triangle geometry with UVs, the 8-channel feature
 atlas (two RGBA8 images, binary alpha folded into feature 0) and a slimmable colour MLP

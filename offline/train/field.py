@@ -7,7 +7,7 @@ white background and fitted to the training images with Adam. Only its geometry 
 marching cubes turns the density into the mesh (``offline/train/surface.py``), and the RGB grid
 seeds the texel features.
 
-Speed on 2 cores comes from not sampling empty space: samples are packed per ray to the
+Speed on a CPU comes from not sampling empty space: samples are packed per ray to the
 occupied cells of an occupancy grid (the training masks' visual hull for synthetic scenes
 at the start, then the field's own density), coarse-to-fine (a coarse grid first, then
 trilinear upsampling to the final resolution).
@@ -132,8 +132,8 @@ class FieldResult:
         DVGO), so a surface in a cell sits where *this* crosses the level: between nodes
         of s = -10 and s = 5, opacity 0.5 per voxel (s = 0) lies 2/3 of the way, where
         σ itself, interpolated linearly, crosses it at 1/7 — half a voxel off. Marching
-        cubes and every render of the field use this grid (lego at 200²: the field's 25
-        test views 24.9 dB with σ and RGB interpolated, 29.0 dB as trained; 2026-12-19)."""
+        cubes and every render of the field use this grid: interpolating σ and RGB
+        themselves renders a different, worse field than the one trained."""
         x = np.maximum(self.density.astype(np.float64) * self.voxel, 1e-30)
         return (x + np.log(-np.expm1(-x))).astype(np.float32)  # softplus⁻¹, overflow-free
 
@@ -328,8 +328,8 @@ def _make_step(
     state holds no schedule and checkpoints stay plain arrays.
 
     The step trains only the *active* nodes (``ActiveSet``): ``vals`` (K, 4) with their Adam
-    moments, ``lookup`` maps every grid node to its row. A dense Adam update of the 160³×4
-    grid cost 0.25 s a step on 2 cores, more than the rendering of 65k samples; a sample
+    moments, ``lookup`` maps every grid node to its row. A dense Adam update of the whole
+    grid costs more than rendering a step's samples (benchmarks/bench_field.py); a sample
     only ever touches active nodes, so the result differs from dense Adam only in that an
     untouched node keeps its value instead of coasting on its momentum (lazy Adam, as
     sparse-voxel fields train: DVGO, Plenoxels).
@@ -383,7 +383,7 @@ def _make_step(
 
         mse = mse_of(soft)
         # tv_weight 0 leaves the TV term out of the graph (a 0 × TV would still cost its
-        # gathers and scatters: 23 % of lego's sparse step at 825k active nodes)
+        # gathers and scatters, a large part of a sparse step)
         reg = tv_weight * tv(vals, act) if tv_weight > 0 else 0.0
         reg = reg + entropy_weight * entropy
         if mask_weight > 0.0:
@@ -412,11 +412,11 @@ def _make_step(
 #: from this fraction of active nodes the whole grid is trained (dense Adam, dense TV): the
 #: sparse form's indirections (a row lookup per corner, index pairs for TV) then cost more
 #: than the nodes they skip — fern, a forward-facing scene filling its NDC box, keeps ~90 %
-#: active, lego ~12 % (issue 7 notes)
+#: active, lego a small fraction (docs/training.md § Stages)
 DENSE_FROM = 0.5
 #: grids of fewer nodes always train densely: their dense step is cheap, while each refresh
-#: of a sparse set may change its padded sizes and recompile the step (the tiny preset's
-#: 64³ field took 39 s sparse against ~20 s dense, most of it compiling)
+#: of a sparse set may change its padded sizes and recompile the step, which costs more
+#: than a small grid's dense steps save
 DENSE_BELOW_NODES = 100**3
 
 

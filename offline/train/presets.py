@@ -1,8 +1,8 @@
 """Training presets: one frozen base, each preset a named ``dataclasses.replace`` of it.
 
-``tiny``    the built-in scene at its own 100×100; a few minutes on 2 cores; tests, demo.
-``default`` synthetic scenes at 200×200, forward-facing at 252×189 (CPU; lego ~15 min,
-            fern ~35 min for the model and the baseline on 2 cores).
+``tiny``    the built-in scene at its own 100×100, in minutes on a CPU; tests, demo.
+``default`` synthetic scenes at 200×200, forward-facing at 252×189, on a CPU (training
+            times and PSNRs: docs/results/training.md).
 ``paper``   the paper's resolutions (800×800, 1008×756) and finer grids, for a GPU: JAX uses
             a CUDA build of jaxlib when one is installed, nothing else changes.
 
@@ -43,24 +43,21 @@ class TrainConfig:
     #: stage 1: the grid field that gives geometry
     field: FieldConfig = dc_field(default_factory=FieldConfig)
     #: ``field.step_voxels`` for forward-facing scenes (None: ``field.step_voxels``). Their
-    #: rays cross the whole NDC depth, ~90 % of it occupied, so the field stage is sample-
-    #: bound; side by side on fern (150 + 400 steps, default preset, 2026-12-17): 0.5 voxel
-    #: 621 s, test PSNR 21.29 dB; 1 voxel 379 s, 21.37 dB (same training PSNR, 25.04 dB)
+    #: rays cross the whole NDC depth, most of it occupied, so the field stage is sample-
+    #: bound; one voxel apart trains faster at the same PSNR (docs/training.md § Stages)
     forward_step_voxels: float | None = 1.0
     #: ``field.fine_steps`` for forward-facing scenes (None: ``field.fine_steps``). A forward
-    #: scene's few views are overfit by a long fine phase: fern (17 views, 2026-12-17, the
-    #: field's own PSNR on its 3 test views) 400 + 600 steps 22.60 dB in ~10 min, 400 + 2,000
-    #: steps 21.73 dB in 33 min; the ``default`` preset sets 600
+    #: scene's few views are overfit by a long fine phase, which lowers its test PSNR
+    #: (docs/training.md § Stages); the ``default`` preset sets 600
     forward_fine_steps: int | None = None
     #: ``field.tv_weight`` for forward-facing scenes (None: ``field.tv_weight``). The
-    #: ``default`` preset trains synthetic fields without TV (0) and keeps 1e-5 here: on lego
-    #: the term changed nothing measurable and cost a quarter of each step (below); fern's
-    #: few views, which its field overfits, were not measured without it
+    #: ``default`` preset trains synthetic fields without TV (0), where it changes no PSNR
+    #: and costs step time, and keeps 1e-5 here, where the few views overfit
+    #: (docs/training.md § Stages)
     forward_tv_weight: float | None = None
     #: ``field.mask_weight`` for forward-facing scenes (None: ``field.mask_weight``), whose
     #: rays are pulled towards opacity 1. The presets set 0.03 here and 3.0 for synthetic
-    #: scenes: from scratch, one field per weight (``default``, 2026-12-19, issue #3 note)
-    #: fern w64 18.47 / 20.15 / 19.86 / 18.84 dB at 0 / 0.03 / 0.1 / 1.0
+    #: scenes, the best of the weights compared in docs/training.md § Stages
     forward_mask_weight: float | None = None
     #: cameras midway between neighbouring training cameras of a forward-facing scene
     #: (``pseudo.midway_cameras``): the triangles they see survive visibility culling and
@@ -68,12 +65,9 @@ class TrainConfig:
     forward_pseudo_views: int = 0
     #: the field's box for synthetic scenes with masks: ``bounds`` (NeRF-synthetic's nominal
     #: [-1.5, 1.5]³) or ``hull`` (the smallest cube holding the masks' visual hull,
-    #: ``field.hull_box``: the same nodes, finer voxels). Lego, ``default`` otherwise, side by
-    #: side 2026-12-18 (docs/training.md): the field's own test PSNR 24.83 → 25.61 dB, baked
-    #: w64 23.87 → 24.29 dB, w16 23.33 → 23.58, baseline 23.49 → 23.92 dB, but 110k → 164k
-    #: triangles and training 14.4 → 25.2 min (a field step 0.16 → 0.29 s: 1.6× the active
-    #: nodes) — and the progressive w16's gap to the baseline −0.16 → −0.34 dB (the issue's
-    #: bound is 0.3), so the presets keep ``bounds`` until the texel schedule is retuned
+    #: ``field.hull_box``: the same nodes, finer voxels). With the current surface extraction
+    #: ``hull`` bakes no better and costs more triangles and training time
+    #: (docs/training.md § Stages), so the presets keep ``bounds``
     synthetic_box: SyntheticBox = "bounds"
     #: iso level of marching cubes, as the opacity of one voxel of material; None: chosen
     #: on the training views (``train.choose_surface_alpha``: the masks' IoU, or for
@@ -136,23 +130,17 @@ class TrainConfig:
         )
 
 
-# texel smoothness 0.3: +0.7 dB on lego's test views at 200x200 (0 / 0.03 / 0.1 / 0.3 gave
-# 23.51 / 23.84 / 24.04 / 24.19 dB, width 64, 3000 steps; /tmp experiment noted in #3).
-# Widths sampled ∝ 1/width (paper §3.1.1 samples "randomly", no distribution named): the
-# narrow widths join last and have the least capacity; with the default preset's schedule
-# below, side by side on the same fields (2026-12-17, issue #3 note), lego w16/32/48/64
-# 22.68/23.66/23.97/24.03 -> 23.33/23.73/23.86/23.87 dB and progressive w16 - baseline
-# -0.81 -> -0.16 dB; fern 18.15/18.55/18.62/18.58 -> 18.37/18.56/18.61/18.59 dB, -0.36 ->
-# -0.14 dB; the same 8,500 texel steps
-# Field opacity trained to the masks (photographs: to 1): field.mask_weight 3.0, forward
-# scenes 0.03. The default preset from scratch, one field per weight (2026-12-19, issue #3
-# note): lego w64 25.44 / 28.31 / 28.61 / 28.78 dB at 0 / 0.1 / 1.0 / 3.0 (SSIM 0.883 /
-# 0.935 / 0.942 / 0.942), fern 18.47 / 20.15 / 19.86 / 18.84 dB at 0 / 0.03 / 0.1 / 1.0.
-# Without it lego's field drew its light base plate as a darker, half-transparent sheet
-# over the white background, which the binary-alpha mesh showed full of holes
-# (docs/training.md)
-# Pseudo views for forward scenes (offline/train/pseudo.py): fern, the same field, 2026-12-20
-# (issue #3 note), w64 20.13 dB without, 21.34 / 21.74 / 21.75 dB with 20 / 29 / 48 views
+# The base every preset derives from (the comparisons behind each choice:
+# docs/training.md § Stages, docs/results/training.md):
+# - texel smoothness 0.3: a prior on neighbouring texels that raises test PSNR;
+# - widths sampled ∝ 1/width (paper §3.1.1 samples "randomly", no distribution named): the
+#   narrow widths join last and have the least capacity, and this keeps the progressive
+#   w16 within its bound of the baseline;
+# - field opacity trained to the masks (photographs: to 1), 3.0 for synthetic scenes, 0.03
+#   for forward ones: without it a light surface over the white background becomes a
+#   half-transparent sheet that the binary-alpha mesh shows full of holes;
+# - pseudo views between a forward scene's photographs (offline/train/pseudo.py) keep the
+#   triangles only those in-between views see.
 _BASE = TrainConfig(
     field=FieldConfig(mask_weight=3.0),
     forward_mask_weight=0.03,
@@ -188,9 +176,8 @@ PRESETS: dict[str, TrainConfig] = {
     "default": replace(
         _BASE,
         preset="default",
-        # synthetic scenes too sample one voxel apart: lego, 200 + 600 steps side by side
-        # (2026-12-17, benchmarks/bench_field.py --compare spacing): 225 s at 0.5 voxel,
-        # 146 s at 1, the field's PSNR on 25 test views 23.815 / 23.823 dB
+        # synthetic scenes too sample one voxel apart: faster at the same field PSNR
+        # (benchmarks/bench_field.py --compare spacing; docs/training.md § Stages)
         field=replace(
             _BASE.field,
             coarse_resolution=64,
@@ -198,15 +185,14 @@ PRESETS: dict[str, TrainConfig] = {
             coarse_steps=400,
             fine_steps=2000,
             step_voxels=1.0,
-            # no TV on synthetic fields: lego, 400 + 2,000 steps, 2026-12-18 (docs/training.md):
-            # the field's PSNR on 25 test views 24.83 dB with TV 1e-5, 24.81 without, the
-            # field stage 419 -> 310 s (one run after the other)
+            # no TV on synthetic fields: the same PSNR, a faster field stage
+            # (docs/training.md § Stages)
             tv_weight=0.0,
         ),
         forward_fine_steps=600,
         forward_tv_weight=1e-5,
-        # the widest alone 3,000 steps, each join 1,000, the quantized phase 2,500 (was
-        # 4,000 / 1,000 / 1,500): the narrow widths' final steps, the baseline's 5,500 kept
+        # the widest alone 3,000 steps, each join 1,000, the quantized phase 2,500: the
+        # narrow widths get final steps of their own; the baseline keeps its 5,500
         texels=replace(_BASE.texels, steps_widest=3000, steps_per_width=1000, steps_final=2500),
         smf=replace(_BASE.smf, steps=600, lr=3e-3),
     ),

@@ -1,14 +1,12 @@
 """Pseudo views: cameras between the training cameras, with the field's render as target.
 
 A forward-facing scene has few photographs (fern: 17), and the baked mesh fits them far
-better than the views between them: the field generalizes (fern's default field renders
-its 3 test views at 24.7 dB) where the mesh did not (20.2 dB, 2026-12-20). Two things went
-wrong between the training views:
+better than the views between them: the field generalizes to its test views where the
+mesh does not (docs/training.md § Stages). Two things go wrong between the training views:
 
 - **holes**: visibility culling (``surface.visible_faces``) drops every triangle no
   training camera sees, and a camera between two of them sees some of those — the
-  backdrop behind a fern leaf, the side of a stone (4-6 % of each test view's pixels
-  showed the white background);
+  backdrop behind a fern leaf, the side of a stone (holes showing the white background);
 - **noise**: each triangle's texel is fitted to the few pixels that see it, so a triangle
   seen at a grazing angle from one photograph takes whatever colour makes that photograph
   right.
@@ -16,8 +14,8 @@ wrong between the training views:
 Pseudo views put cameras midway between neighbouring training cameras, keep the triangles
 they see, and add the field's render of them to texel training as extra targets (the
 field distilled into the mesh where there is no photograph). Not in the NeRFHub paper or
-MobileNeRF (whose grid is optimized from the photographs alone); our deviation for CPU-scale
-forward scenes, measured in docs/training.md.
+MobileNeRF (whose grid is optimized from the photographs alone); nerfhub's addition for
+CPU-scale forward scenes, with its effect in docs/training.md.
 """
 
 from __future__ import annotations

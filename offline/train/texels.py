@@ -300,9 +300,10 @@ def smoothness_grad(features: Any, table: Any, n_edges: Any) -> Any:
 
     d/df_i of (1 / 8E) Σ_pairs |f_a − f_b|² is (2 / 8E) Σ_{j ∈ N(i)} (f_i − f_j), a sum
     over the texel's own row of the table, then the sigmoid's chain rule: gathers only, one
-    per column of the table. On XLA's CPU autodiff's form (a scatter-add of 2E rows, the
-    sigmoid fused into every gather) was 54 of fern's 85 ms a step; ``features`` must come
-    computed (an argument, not an expression of the logits) for the gathers to stay cheap.
+    per column of the table. On XLA's CPU, autodiff's form (a scatter-add of 2E rows, the
+    sigmoid fused into every gather) costs most of a step (``make bench-texels``);
+    ``features`` must come computed (an argument, not an expression of the logits) for the
+    gathers to stay cheap.
     """
     import jax.numpy as jnp
 

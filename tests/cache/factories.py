@@ -2,7 +2,8 @@
 
 ``make_catalog(store)`` puts small, distinct byte strings into the store as the variants'
 geometry / feature / MLP blobs and returns a catalog document that passes
-``validate_catalog`` and ``check_blobs_present``. Shapes follow DESIGN §3: variants of one
+``validate_catalog`` and ``check_blobs_present``. Shapes follow docs/formats.md § Store and
+catalog: variants of one
 width share their geometry blob when their Draco knobs agree, sizes are the sums of the
 blob sizes, and each width's front is sorted by size.
 
@@ -18,16 +19,9 @@ from pathlib import Path
 from typing import Any, Protocol, cast
 
 from nerfhub.cache.catalog import ANY, Catalogs
-from nerfhub.cache.schema import CATALOG_SCHEMA, Knobs, variant_id
+from nerfhub.cache.knobs import KnobRecord, Knobs
+from nerfhub.cache.schema import CATALOG_SCHEMA, MEDIA_TYPES
 from nerfhub.cache.store import BlobStore
-
-#: The media type of each role (as docs/formats.md § Variant encoding names them).
-MEDIA_TYPES = {
-    "geometry": "application/vnd.google.draco",
-    "feat0": "image/png",
-    "feat1": "image/png",
-    "mlp": "application/json",
-}
 
 
 class SupportsWait(Protocol):
@@ -39,15 +33,15 @@ def blob_ref(store: BlobStore, data: bytes, media_type: str) -> dict[str, Any]:
     return {"sha256": store.put(data), "size": len(data), "media_type": media_type}
 
 
-def knobs(bd: int = 8, qp: int = 11, **overrides: int) -> Knobs:
+def knobs(bd: int = 8, qp: int = 11, **overrides: int) -> KnobRecord:
     base = {"bd": bd, "cf": 5, "cs": 1, "png_cl": 9, "qp": qp, "qt": 12, "draco_cl": 6}
-    return cast(Knobs, {**base, **overrides})
+    return cast(KnobRecord, {**base, **overrides})
 
 
 def make_variant(
     store: BlobStore,
     width: int,
-    k: Knobs,
+    k: KnobRecord,
     *,
     psnr_db: float,
     vid: str | None = None,
@@ -65,7 +59,7 @@ def make_variant(
         ),
     }
     return {
-        "id": vid or variant_id(width, k),
+        "id": vid or Knobs.from_dict(width, k).id,
         "width": width,
         "knobs": dict(k),
         "psnr_db": psnr_db,

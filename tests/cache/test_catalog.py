@@ -31,7 +31,8 @@ from nerfhub.cache.catalog import (
     check_blobs_present,
     validate_catalog,
 )
-from nerfhub.cache.store import BlobCorrupt, BlobStore, InvalidBlobName, StoreWriteError
+from nerfhub.cache.store import BlobStore, InvalidBlobName, StoreWriteError
+from nerfhub.cache.verify import BlobCorrupt
 from tests.cache.factories import make_catalog, publish_repeatedly
 
 

@@ -224,7 +224,7 @@ def test_processes_adding_at_once_lose_no_report(store: LUTStore) -> None:
 
 
 def test_the_seed_fits_the_slowest_measured_device() -> None:
-    # docs FACTS: software WebGL on 2 cores at 200×200 ran widths 16/32/48/64 at 28/11/7/4 fps.
+    # docs/facts.md § Headless Chromium and SwiftShader: the four rates of the slow device.
     assert seed_table([16, 32, 48, 64]) == pytest.approx(
         {16: 28.0, 32: 10.6, 48: 6.0, 64: 4.0}, abs=0.1
     )

@@ -13,6 +13,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from nerfhub.cache.knobs import Knobs
 from nerfhub.cache.schema import (
     CATALOG_SCHEMA,
     CatalogError,
@@ -22,7 +23,6 @@ from nerfhub.cache.schema import (
     check_scene_name,
     iter_variants,
     validate_catalog,
-    variant_id,
 )
 from nerfhub.cache.store import BlobStore
 from nerfhub.errors import InputError
@@ -129,9 +129,9 @@ def test_iter_variants_yields_baseline_then_widths_in_order(doc: Doc) -> None:
     assert [i.split("-")[0] for i in ids[1:]] == ["w16", "w16", "w32", "w32"]
 
 
-def test_variant_id_spells_every_knob() -> None:
+def test_variant_ids_are_the_knobs_ids() -> None:
     k = knobs(bd=4, qp=11)
-    assert variant_id(16, k) == "w16-bd4-cf5-cs1-pl9-qp11-qt12-dl6"
+    assert Knobs.from_dict(16, k).id == "w16-bd4-cf5-cs1-pl9-qp11-qt12-dl6"
 
 
 # -- what is refused ------------------------------------------------------------------------

@@ -19,13 +19,13 @@ from hypothesis import strategies as st
 
 from nerfhub.cache import store as store_module
 from nerfhub.cache.store import (
-    BlobCorrupt,
     BlobNotFound,
     BlobStore,
     InvalidBlobName,
     StoreWriteError,
     check_sha256,
 )
+from nerfhub.cache.verify import BlobCorrupt
 from nerfhub.errors import InputError
 
 DATA = b"feature texture bytes"

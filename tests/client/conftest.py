@@ -1,5 +1,5 @@
 """A trained, profiled store served by a real ``nerfhub serve`` and Debian's Chromium driven
-by Playwright (FACTS: never ``playwright install``; SwiftShader gives WebGL2 headless).
+by Playwright (docs/facts.md: never ``playwright install``; SwiftShader gives WebGL2 headless).
 
 The store holds scene ``small`` (the small built-in scene, trained and profiled with the
 CI-sized settings of the offline tests) and scene ``broken`` (``small``'s catalog with a
@@ -18,7 +18,8 @@ import pytest
 
 from nerfhub.cache.catalog import Catalogs
 from nerfhub.cache.store import BlobStore
-from nerfhub.offline.evaluate.e2e import CHROMIUM, CHROMIUM_ARGS, serve
+from nerfhub.offline.evaluate.e2e.config import CHROMIUM, CHROMIUM_ARGS
+from nerfhub.offline.evaluate.e2e.servers import serve
 from nerfhub.offline.profile.profiler import ProfileConfig
 from nerfhub.offline.profile.search import SearchConfig
 from nerfhub.offline.publish.build import profile_stored, scene_work

@@ -265,7 +265,7 @@ def test_a_short_load_shows_no_indicator_and_a_long_one_does(page: Any, server: 
 def test_a_slow_load_shows_its_progress_over_the_canvas(page: Any, server: str) -> None:
     """Throttled so that the baseline takes ~3 s: the indicator shows during the load, not
     before INDICATOR_AFTER_MS, without moving the canvas, and is gone at the first frame."""
-    from nerfhub.offline.evaluate.e2e import throttle
+    from nerfhub.offline.evaluate.e2e.browser import throttle
 
     manifest = get_json(f"{server}/scenes/small?variant=baseline")
     size = sum(int(a["size"]) for a in manifest["assets"].values())

@@ -20,7 +20,7 @@ from multidict import CIMultiDict
 
 from nerfhub.server.conditional import (
     IMMUTABLE_CACHE_CONTROL,
-    Decision,
+    Answer,
     EntityTag,
     etag_for,
     evaluate,
@@ -264,7 +264,7 @@ def test_decision_headers_are_read_only() -> None:
     decision = evaluate("GET", ETAG, {}, 1000)
     with pytest.raises(TypeError):
         decision.headers["ETag"] = "x"  # type: ignore[index]
-    assert isinstance(decision, Decision)
+    assert isinstance(decision, Answer)
 
 
 @pytest.mark.parametrize("etag", ["abc", 'W/"abc"', '"a b"', ""])

@@ -571,7 +571,7 @@ async def test_edge_handlers_do_not_block_the_event_loop(
 
     monkeypatch.setattr(diskcache.Cache, "get", slowed(diskcache.Cache.get))
     monkeypatch.setattr(diskcache.Cache, "set", slowed(diskcache.Cache.set))
-    monkeypatch.setattr(edge_module, "_sha256_file", slowed(edge_module._sha256_file))
+    monkeypatch.setattr(edge_module, "read_verified", slowed(edge_module.read_verified))
     monkeypatch.setattr(edge_module, "_write_chunk", slowed(edge_module._write_chunk))
     sha = BlobStore(store).put(os.urandom(100_000))
 

@@ -14,7 +14,7 @@ from nerfhub.server.context import FPS_BUCKETS, TOLERANCE_BUCKETS_DB, Context
 from nerfhub.server.negotiate import (
     DECODE_S_PER_BYTE,
     ROUND_TRIPS,
-    Decision,
+    Choice,
     NegotiationError,
     VariantNotFound,
     negotiate,
@@ -211,7 +211,7 @@ def _table(doc: CatalogDocument, lut: Mapping[str, Mapping[int, float]] | None) 
     return {w: f for w, f in table.items() if w in doc["widths"]}
 
 
-def _decide(doc: CatalogDocument, lut: Any, ctx: Context) -> Decision:
+def _decide(doc: CatalogDocument, lut: Any, ctx: Context) -> Choice:
     return negotiate(prepare(doc), lut, ctx)
 
 

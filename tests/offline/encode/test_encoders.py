@@ -14,31 +14,28 @@ import DracoPy
 import imagecodecs
 import numpy as np
 import pytest
-from hypothesis import given, settings
-from hypothesis import strategies as st
 from PIL import Image
 
+from nerfhub.cache.knobs import BASELINE_ENCODING, Knobs, baseline_knobs
+from nerfhub.cache.schema import MEDIA_TYPES
 from nerfhub.errors import InputError
 from nerfhub.offline.encode.encoders import (
-    BASELINE_ENCODING,
-    KNOB_RANGES,
-    MEDIA_TYPES,
-    N_CONFIGS,
     PNG_FILTERS,
     ZLIB_STRATEGIES,
-    Knobs,
-    baseline_knobs,
     check_width,
     decode_geometry,
     decode_mlp,
     decode_png,
     decoded_representation,
+    encode_feature_png,
     encode_geometry,
     encode_mlp,
-    encode_png,
     encode_textures,
     encode_variant,
+    geometry_key,
+    quality_key,
     quantized_mesh,
+    texture_key,
     variant_mlp,
 )
 from nerfhub.offline.render.metrics import psnr
@@ -100,120 +97,21 @@ def scene() -> Representation:
     )
 
 
-# -- knobs ------------------------------------------------------------------------------
-knobs_strategy = st.builds(
-    Knobs,
-    width=st.integers(1, 4096),
-    **{k: st.integers(lo, hi) for k, (lo, hi) in KNOB_RANGES.items()},
-)
-
-
-def test_design_space_is_table_1() -> None:
-    assert N_CONFIGS == 8 * 11 * 5 * 10 * 9 * 5 * 7 == 1_386_000
-    assert dict(KNOB_RANGES) == {
-        "bd": (1, 8),
-        "cf": (0, 10),
-        "cs": (0, 4),
-        "png_cl": (0, 9),
-        "qp": (6, 14),
-        "qt": (10, 14),
-        "draco_cl": (0, 6),
-    }
-
-
-@pytest.mark.parametrize(
-    ("name", "value"),
-    [(k, v) for k, (lo, hi) in KNOB_RANGES.items() for v in (lo - 1, hi + 1)],
-)
-def test_each_knob_outside_its_range_is_rejected_by_name(name: str, value: int) -> None:
-    lo, hi = KNOB_RANGES[name]
-    with pytest.raises(InputError, match=rf"knob {name}={value} .*range {lo}\.\.{hi}"):
-        Knobs.from_dict(16, {**EXAMPLE.as_dict(), name: value})
-
-
-@pytest.mark.parametrize("width", [0, -16, True, 16.0, "16", None])
-def test_width_must_be_a_positive_int(width: object) -> None:
-    with pytest.raises(InputError, match="width"):
-        Knobs.from_dict(width, EXAMPLE.as_dict())  # type: ignore[arg-type]
-
-
-def test_id_and_keys() -> None:
-    assert EXAMPLE.id == "w16-bd4-cf5-cs1-pl9-qp11-qt12-dl6"
-    assert EXAMPLE.texture_key == (4, 5, 1, 9, -1)  # -1: the trained atlas order
-    assert EXAMPLE.geometry_key == (11, 12, 6)
-    assert EXAMPLE.quality_key == (16, 4, 11, 12)
-    assert EXAMPLE.as_dict() == {
-        "bd": 4,
-        "cf": 5,
-        "cs": 1,
-        "png_cl": 9,
-        "qp": 11,
-        "qt": 12,
-        "draco_cl": 6,
-    }
-    from_numpy = Knobs.from_dict(
-        np.int64(16), {k: np.int32(v) for k, v in EXAMPLE.as_dict().items()}
-    )
-    assert from_numpy == EXAMPLE
-    assert type(from_numpy.qp) is int
-
-
-@given(knobs_strategy)
-def test_id_and_dict_round_trip(k: Knobs) -> None:
-    assert Knobs.from_id(k.id) == k
-    assert Knobs.from_dict(k.width, k.as_dict()) == k
-
-
-@settings(max_examples=300)
-@given(st.text(alphabet="w0123456789-bdcfsplqt ", max_size=40))
-def test_from_id_accepts_only_canonical_ids(text: str) -> None:
-    try:
-        k = Knobs.from_id(text)
-    except InputError:
-        return
-    assert k.id == text
-
-
-@pytest.mark.parametrize(
-    "text",
-    [
-        "",
-        "baseline",
-        "w16",
-        "w16-bd4-cf5-cs1-pl9-qp11-qt12",
-        "w16-bd4-cf5-cs1-pl9-qp11-qt12-dl6 ",
-        " w16-bd4-cf5-cs1-pl9-qp11-qt12-dl6",
-        "W16-BD4-CF5-CS1-PL9-QP11-QT12-DL6",
-        "w016-bd4-cf5-cs1-pl9-qp11-qt12-dl6",
-        "w16-bd4-cf5-cs1-pl9-qt12-qp11-dl6",
-        "w16-bd-4-cf5-cs1-pl9-qp11-qt12-dl6",
-        "w16-bd4-cf5-cs1-pl9-qp11-qt12-dl6-x1",
-        "w16-bd9-cf5-cs1-pl9-qp11-qt12-dl6",
-        "w0-bd4-cf5-cs1-pl9-qp11-qt12-dl6",
-        "w١٦-bd4-cf5-cs1-pl9-qp11-qt12-dl6",
-        "w" + "9" * 5000 + "-bd4-cf5-cs1-pl9-qp11-qt12-dl6",
-    ],
-)
-def test_garbage_ids_are_rejected(text: str) -> None:
-    with pytest.raises(InputError):
-        Knobs.from_id(text)
-
-
-def test_knob_record_must_have_exactly_the_seven_keys() -> None:
-    with pytest.raises(InputError, match="exactly the keys"):
-        Knobs.from_dict(16, {**EXAMPLE.as_dict(), "width": 16})
-    with pytest.raises(InputError, match="exactly the keys"):
-        Knobs.from_dict(16, {"bd": 4})
+# -- knobs: what each blob depends on (the knobs themselves: tests/cache/test_knobs.py) ---
+def test_blob_keys() -> None:
+    assert texture_key(EXAMPLE) == (4, 5, 1, 9, -1)  # -1: the trained atlas order
+    assert geometry_key(EXAMPLE) == (11, 12, 6)
+    assert quality_key(EXAMPLE) == (16, 4, 11, 12)
 
 
 def test_baseline_is_mobilenerfs_encoding() -> None:
     k = baseline_knobs(16)
     assert k.as_dict() == dict(BASELINE_ENCODING)
     assert (k.bd, PNG_FILTERS[k.cf][0], ZLIB_STRATEGIES[k.cs], k.png_cl) == (8, "all", "default", 9)
-    assert k.geometry_key == (14, 14, 6)
+    assert geometry_key(k) == (14, 14, 6)
     # CF "all" with the default strategy is exactly libpng's default encoding
     rgba = random_atlas().feat0
-    assert encode_png(rgba, k.cf, k.cs, k.png_cl) == imagecodecs.png_encode(rgba, level=9)
+    assert encode_feature_png(rgba, k.cf, k.cs, k.png_cl) == imagecodecs.png_encode(rgba, level=9)
 
 
 def test_check_width_names_the_model_widths() -> None:
@@ -239,45 +137,45 @@ def test_png_is_lossless_for_every_filter_and_strategy(cf: int) -> None:
     rgba = random_atlas().feat0
     for cs in range(5):
         for level in (1, 9):
-            np.testing.assert_array_equal(decode_png(encode_png(rgba, cf, cs, level)), rgba)
+            np.testing.assert_array_equal(decode_png(encode_feature_png(rgba, cf, cs, level)), rgba)
 
 
 def test_png_is_lossless_at_every_level() -> None:
     rgba = random_atlas().feat1
     for level in range(10):
-        np.testing.assert_array_equal(decode_png(encode_png(rgba, 10, 0, level)), rgba)
+        np.testing.assert_array_equal(decode_png(encode_feature_png(rgba, 10, 0, level)), rgba)
 
 
 def test_png_is_standard_rgba8() -> None:
     rgba = random_atlas().feat0
-    data = encode_png(rgba, 4, 1, 9)
+    data = encode_feature_png(rgba, 4, 1, 9)
     assert data[24:26] == bytes([8, 6])  # IHDR: bit depth 8, colour type 6 (RGBA)
     with Image.open(io.BytesIO(data)) as im:
         assert (im.format, im.mode, im.size) == ("PNG", "RGBA", (ATLAS, ATLAS))
         np.testing.assert_array_equal(np.asarray(im), rgba)
     # a 1-bit-deep image stays RGBA8 (no palette or bit-depth reduction)
-    assert encode_png(rgba & 0x80, 10, 0, 9)[24:26] == bytes([8, 6])
+    assert encode_feature_png(rgba & 0x80, 10, 0, 9)[24:26] == bytes([8, 6])
 
 
 def test_png_knobs_change_the_size() -> None:
     rgba = random_atlas().feat0
-    assert len({len(encode_png(rgba, cf, 0, 9)) for cf in range(11)}) > 5
-    assert len({len(encode_png(rgba, 10, cs, 9)) for cs in range(5)}) > 2
-    assert len({len(encode_png(rgba, 10, 0, level)) for level in range(10)}) > 2
+    assert len({len(encode_feature_png(rgba, cf, 0, 9)) for cf in range(11)}) > 5
+    assert len({len(encode_feature_png(rgba, 10, cs, 9)) for cs in range(5)}) > 2
+    assert len({len(encode_feature_png(rgba, 10, 0, level)) for level in range(10)}) > 2
 
 
 def test_png_encoder_rejects_bad_knobs_and_shapes() -> None:
     rgba = random_atlas().feat0
     for args, name in (((11, 0, 9), "cf"), ((0, 5, 9), "cs"), ((0, 0, 10), "png_cl")):
         with pytest.raises(InputError, match=name):
-            encode_png(rgba, *args)
+            encode_feature_png(rgba, *args)
     for bad in (rgba[..., :3], rgba.astype(np.uint16), rgba[:0]):
         with pytest.raises(InputError, match=r"\(H, W, 4\) uint8"):
-            encode_png(bad, 10, 0, 9)
+            encode_feature_png(bad, 10, 0, 9)
 
 
 def test_png_decoder_rejects_other_files() -> None:
-    data = encode_png(random_atlas().feat0, 10, 0, 9)
+    data = encode_feature_png(random_atlas().feat0, 10, 0, 9)
     rgb = io.BytesIO()
     Image.new("RGB", (4, 4)).save(rgb, format="PNG")
     for bad, match in (
@@ -404,7 +302,7 @@ def test_draco_decoder_rejects_malformed_bytes() -> None:
         (b"DRACO", "malformed"),
         (b"definitely not a mesh" * 5, "malformed"),
         (good[: len(good) // 2], "malformed"),
-        (encode_png(random_atlas().feat0, 0, 0, 1), "malformed"),
+        (encode_feature_png(random_atlas().feat0, 0, 0, 1), "malformed"),
         (no_uv, "texture coordinates"),
         (points, "point cloud"),
     ):

@@ -6,16 +6,15 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from nerfhub.cache.knobs import Knobs, baseline_knobs, knob_values
 from nerfhub.errors import InputError
 from nerfhub.offline.encode.encoders import (
-    Knobs,
-    baseline_knobs,
+    atlas_layout,
     decode_geometry,
     decode_png,
     decoded_representation,
     encode_geometry,
     encode_variant,
-    knob_values,
 )
 from nerfhub.offline.encode.layout import (
     decode_positions,
@@ -67,10 +66,10 @@ def test_qt_0_is_a_knob_value_beyond_table_1() -> None:
     assert knob_values("qt") == (0, 10, 11, 12, 13, 14)
     k = Knobs.from_id("w16-bd4-cf5-cs1-pl9-qp11-qt0-dl6")
     assert k.implicit
-    assert k.layout == 1
+    assert atlas_layout(k) == 1
     assert Knobs.from_id(k.id) == k
-    assert Knobs.from_dict(16, {**k.as_dict(), "draco_cl": 0}).layout == 0
-    assert baseline_knobs(16).layout == -1  # MobileNeRF's format keeps its UVs
+    assert atlas_layout(Knobs.from_dict(16, {**k.as_dict(), "draco_cl": 0})) == 0
+    assert atlas_layout(baseline_knobs(16)) == -1  # MobileNeRF's format keeps its UVs
     for bad in (1, 9):
         with pytest.raises(InputError, match="qt"):
             Knobs.from_dict(16, {**k.as_dict(), "qt": bad})

@@ -12,11 +12,12 @@ import numpy as np
 import pytest
 
 from nerfhub.cache.catalog import Catalogs
+from nerfhub.cache.knobs import Knobs, knob_values
 from nerfhub.cache.schema import catalog_blobs
 from nerfhub.cache.store import BlobStore
 from nerfhub.cli import main
 from nerfhub.errors import InputError
-from nerfhub.offline.encode.encoders import Knobs, decode_geometry, decode_mlp, decode_png
+from nerfhub.offline.encode.encoders import decode_geometry, decode_mlp, decode_png, texture_key
 from nerfhub.offline.profile.memo import Memo, VariantCosts
 from nerfhub.offline.profile.pareto import dominated_pairs
 from nerfhub.offline.profile.profiler import ProfileConfig, one_blas_thread, profile_scene
@@ -337,12 +338,10 @@ def test_prefetched_texture_sizes_are_the_one_by_one_ones(
     slow = VariantCosts(model, Memo(tmp_path / "b"))
     implicit = [k for k in knobs if k.implicit][:2] if fast.implicit_supported else []
     knobs = [k for k in knobs if not k.implicit] + implicit
-    assert fast.prefetch_textures(knobs + knobs[:3]) == len(
-        {(k.bd, k.cf, k.cs, k.png_cl, k.layout) for k in knobs}
-    )
+    assert fast.prefetch_textures(knobs + knobs[:3]) == len({texture_key(k) for k in knobs})
     assert fast.prefetch_textures(knobs) == 0  # all in the memo now
     for k in knobs:
-        args = (k.bd, k.cf, k.cs, k.png_cl, k.layout)
+        args = texture_key(k)
         assert fast.texture_bytes(*args) == slow.texture_bytes(*args)
 
 
@@ -533,7 +532,7 @@ def test_a_warm_start_population_keeps_its_rows_and_fills_up_with_seeded_random_
 
 def test_cli_cold_widths_turns_the_warm_start_off() -> None:
     from nerfhub.cli import build_parser
-    from nerfhub.offline.store_commands import _profile_config
+    from nerfhub.cli.options import profile_config as _profile_config
 
     for argv, warm in (([], True), (["--cold-widths"], False)):
         args = build_parser().parse_args(["profile", "--store", "s", "--name", "n", *argv])
@@ -562,7 +561,7 @@ def test_exchange_offers_each_width_the_other_fronts_untried_quality_keys() -> N
 
 
 def test_draco_levels_sharing_a_memo_entry_write_the_same_bytes(model: Representation) -> None:
-    from nerfhub.offline.encode.encoders import encode_geometry, knob_values, same_bytes_level
+    from nerfhub.offline.encode.encoders import encode_geometry, same_bytes_level
 
     shared = 0
     for qp in (6, 10, 14):

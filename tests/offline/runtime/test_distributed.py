@@ -1,4 +1,4 @@
-"""The build's jobs on Dask (issue 8, DESIGN §5): scheduler addresses, bad ones refused
+"""The build's jobs on Dask (docs/deploy-dask.md): scheduler addresses, bad ones refused
 before anything is written, and SMF jobs on a LocalCluster — one of whose workers is killed
 mid-job — giving exactly the sequential loop's MLPs."""
 

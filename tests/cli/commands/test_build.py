@@ -1,7 +1,8 @@
-"""Faults of ``nerfhub build`` (issue 8): kill -9 during training and during profiling, then
-rerun — it resumes, and the catalog equals an uninterrupted run's; a worker process lost
-mid-profiling costs only its job. Every build here is a real ``python -m nerfhub build``
-subprocess on the small built-in scene with the CI-sized settings of the offline tests.
+"""Faults of ``nerfhub build`` (cli/commands/build.py, ``build_scene``; issue 8): kill -9
+during training and during profiling, then rerun — it resumes, and the catalog equals an
+uninterrupted run's; a worker process lost mid-profiling costs only its job. Every build
+here is a real ``python -m nerfhub build`` subprocess on the small built-in scene with the
+CI-sized settings of the offline tests.
 
 The reference build runs in-process (``--workers 1``); the faulty ones on a LocalCluster of
 two worker processes (``--workers 2``; the default on more than 2 CPUs), so equality also
@@ -42,7 +43,7 @@ TIMINGS = ("training_seconds", "profile_seconds")
 
 @pytest.fixture(scope="module")
 def data(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """The small scene of the offline tests, whose training the session shares."""
+    """The small scene of the offline tests, whose training the test session shares."""
     return shared_small_training(tmp_path_factory)[0]
 
 
@@ -136,7 +137,7 @@ def reference(data: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
     with ``small_config()`` in a test process, the same settings as ``small_overrides()``): the
     build finds it trained with the same stage fingerprints and profiles it, so every
     catalog compared with this one also shows that ``nerfhub build`` trains what
-    ``train_scene`` trains (one training of this scene less, ~70 s of the suite)."""
+    ``train_scene`` trains (and the suite trains this scene once less)."""
     store = tmp_path_factory.mktemp("reference") / "store"
     shutil.copytree(shared_small_training(tmp_path_factory)[1], store / "work" / NAME / "train")
     _build(data, store, "--workers", "1")
@@ -153,7 +154,7 @@ def test_killed_during_training_resumes_to_the_uninterrupted_catalog(
     _wait_for(proc, ckpt.exists, log)
     _kill_build(proc)
     assert not (store / "work" / NAME / "train" / "model").exists()
-    # resumed in this process: the cluster's start and its workers' compiles cost ~50 s,
+    # resumed in this process: the cluster's start and its workers' compiles are slow,
     # and the resume is the checkpoints' either way (the kill above had the cluster)
     _build(data, store, "--workers", "1")
     assert _catalog(store) == _catalog(reference)

@@ -1,7 +1,8 @@
 """Plots of ``nerfhub bench e2e`` in the style of the paper's Figs. 14-19, 23 and 24.
 
-Pure functions of the report's rows (``bench_e2e.points``) and of the training figures
-(``training_figures.figures``); each writes one PNG into ``out`` and returns its file name.
+Pure functions of the report's comparison rows (``stats.points``), its device classes and
+the training figures (``training_figures.figures``); each writes one PNG into ``out`` and
+returns its file name.
 
 - Fig. 14: latency per device class, nerfhub vs the baseline, stacked by part (manifest,
   download, decode, first frame) at the paper's default context on the headline network;
@@ -22,6 +23,10 @@ from typing import Any
 
 import numpy as np
 
+from nerfhub.offline.evaluate.e2e.devices import DeviceClass
+from nerfhub.offline.evaluate.e2e.loads import Summary
+from nerfhub.offline.evaluate.e2e.results import ComparisonRow
+
 PARTS = (
     ("manifest_ms", "manifest"),
     ("download_ms", "download"),
@@ -40,11 +45,11 @@ def _plt() -> Any:
     return plt
 
 
-def _med(s: dict[str, float] | None) -> float:
-    return float("nan") if s is None else float(s["median"])
+def _med(s: Summary | None) -> float:
+    return float("nan") if s is None else float(s.median)
 
 
-def _err(stats: Sequence[dict[str, float] | None]) -> list[list[float]]:
+def _err(stats: Sequence[Summary | None]) -> list[list[float]]:
     """Error bars (min, max) around the medians; zero where a point has no figure."""
     lo, hi = [], []
     for s in stats:
@@ -52,13 +57,13 @@ def _err(stats: Sequence[dict[str, float] | None]) -> list[list[float]]:
             lo.append(0.0)
             hi.append(0.0)
         else:
-            lo.append(max(0.0, s["median"] - s["min"]))
-            hi.append(max(0.0, s["max"] - s["median"]))
+            lo.append(max(0.0, s.median - s.min))
+            hi.append(max(0.0, s.max - s.median))
     return [lo, hi]
 
 
-def _label(dev: dict[str, Any]) -> str:
-    return dev["id"] + ("\n(simulated)" if dev["simulated"] else "")
+def _label(dev: DeviceClass) -> str:
+    return dev.id + ("\n(simulated)" if dev.simulated else "")
 
 
 def _save(fig: Any, out: Path, name: str) -> str:
@@ -69,14 +74,23 @@ def _save(fig: Any, out: Path, name: str) -> str:
     return path.name
 
 
-def _row(rows: list[dict[str, Any]], **match: Any) -> dict[str, Any] | None:
-    return next((r for r in rows if all(r[k] == v for k, v in match.items())), None)
+def _row(rows: list[ComparisonRow], device: str, network: str) -> ComparisonRow | None:
+    """The default context's row of ``device`` on ``network``, if there is one."""
+    return next(
+        (r for r in rows if r.device == device and r.context == "default" and r.network == network),
+        None,
+    )
+
+
+def _x(row: ComparisonRow, group: str) -> float:
+    """A sweep row's x: its fps target (Fig. 17) or its tolerance (Fig. 18)."""
+    return row.fps_target if group == "fps" else row.qtol
 
 
 def _paired_bars(
     ax: Any,
-    rows: list[dict[str, Any]],
-    devices: list[dict[str, Any]],
+    rows: list[ComparisonRow],
+    devices: list[DeviceClass],
     net: str,
     key: str,
     scale: float = 1.0,
@@ -87,29 +101,29 @@ def _paired_bars(
     for j, (tag, name) in enumerate(TAGS):
         stats = []
         for dev in devices:
-            row = _row(rows, device=dev["id"], context="default", network=net)
-            stats.append(None if row is None else row[tag][key])
+            row = _row(rows, dev.id, net)
+            stats.append(None if row is None else row.side(tag).figure(key))
         xs = np.arange(len(devices)) + (j - 0.5) * width
         err = [[e * scale for e in side] for side in _err(stats)]
         ax.bar(xs, [_med(s) * scale for s in stats], width, yerr=err, capsize=3, label=name)
 
 
 def latency_parts(
-    scene: str, rows: list[dict[str, Any]], devices: list[dict[str, Any]], net: str, out: Path
+    scene: str, rows: list[ComparisonRow], devices: list[DeviceClass], net: str, out: Path
 ) -> str:
     """Fig. 14: stacked latency parts per device class, nerfhub next to the baseline."""
     plt = _plt()
     fig, ax = plt.subplots(figsize=(6.4, 3.8))
     width = 0.38
     for i, dev in enumerate(devices):
-        row = _row(rows, device=dev["id"], context="default", network=net)
+        row = _row(rows, dev.id, net)
         if row is None:
             continue
         for j, (tag, _) in enumerate(TAGS):
             x = i + (j - 0.5) * width
             bottom = 0.0
             for k, (part, name) in enumerate(PARTS):
-                h = _med(row[tag][part])
+                h = _med(row.side(tag).figure(part))
                 h = 0.0 if np.isnan(h) else h
                 ax.bar(
                     x,
@@ -123,10 +137,10 @@ def latency_parts(
                     label=name if (i == 0 and j == 0) else None,
                 )
                 bottom += h
-            total = row[tag]["latency_ms"]
+            total = row.side(tag).latency_ms
             ax.errorbar(x, _med(total), yerr=_err([total]), fmt="none", color="black", capsize=3)
             ax.text(x, bottom, "N" if tag == "nerfhub" else "B", ha="center", va="bottom", size=7)
-        red = row["latency_reduction"]
+        red = row.latency_reduction
         if red is not None:
             ax.text(i, 0, f"−{100 * red:.0f} %", ha="center", va="top", size=7, color="C3")
     ax.set_xticks(range(len(devices)), [_label(d) for d in devices], fontsize=7)
@@ -137,7 +151,7 @@ def latency_parts(
 
 
 def smoothness(
-    scene: str, rows: list[dict[str, Any]], devices: list[dict[str, Any]], net: str, out: Path
+    scene: str, rows: list[ComparisonRow], devices: list[DeviceClass], net: str, out: Path
 ) -> str:
     """Fig. 15: fps per device class, nerfhub vs the baseline, with the 30 fps target."""
     plt = _plt()
@@ -153,12 +167,12 @@ def smoothness(
 
 
 def size_quality(
-    scene: str, rows: list[dict[str, Any]], devices: list[dict[str, Any]], net: str, out: Path
+    scene: str, rows: list[ComparisonRow], devices: list[DeviceClass], net: str, out: Path
 ) -> str:
     """Fig. 16: bytes, PSNR and SSIM per device class, nerfhub vs the baseline."""
     plt = _plt()
     fig, axes = plt.subplots(1, 3, figsize=(9.6, 3.2))
-    gt = any(r["baseline"]["psnr_gt_db"] is not None for r in rows if r["context"] == "default")
+    gt = any(r.baseline.psnr_gt_db is not None for r in rows if r.context == "default")
     panels = [
         ("bytes", "size (MB)", 1e-6),
         ("psnr_gt_db" if gt else "psnr_ref_db", "PSNR (dB)" + (" vs GT" if gt else " vs ref"), 1),
@@ -170,9 +184,9 @@ def size_quality(
         ax.set_ylabel(ylabel, fontsize=8)
         if key != "bytes":
             vals = [
-                _med(r[t][key])
+                _med(r.side(t).figure(key))
                 for r in rows
-                if r["context"] == "default" and r["network"] == net
+                if r.context == "default" and r.network == net
                 for t in ("nerfhub", "baseline")
             ]
             vals = [v for v in vals if not np.isnan(v)]
@@ -186,8 +200,8 @@ def size_quality(
 
 def sweep(
     scene: str,
-    rows: list[dict[str, Any]],
-    devices: list[dict[str, Any]],
+    rows: list[ComparisonRow],
+    devices: list[DeviceClass],
     net: str,
     out: Path,
     *,
@@ -196,7 +210,7 @@ def sweep(
     """Fig. 17 (``group="fps"``: latency, fps, PSNR, bytes vs the fps target) or Fig. 18
     (``group="tol"``: latency, PSNR, bytes vs the quality tolerance)."""
     plt = _plt()
-    xkey, xlabel = ("fps_target", "fps target") if group == "fps" else ("qtol", "tolerance (dB)")
+    xlabel = "fps target" if group == "fps" else "tolerance (dB)"
     panels: list[tuple[str, str, float]] = [("latency_ms", "latency (ms)", 1.0)]
     if group == "fps":
         panels.append(("fps", "fps", 1.0))
@@ -205,17 +219,13 @@ def sweep(
     for ax, (key, ylabel, scale) in zip(axes, panels, strict=True):
         for i, dev in enumerate(devices):
             rs = sorted(
-                (
-                    r
-                    for r in rows
-                    if r["device"] == dev["id"] and group in r["groups"] and r["network"] == net
-                ),
-                key=lambda r: r[xkey],
+                (r for r in rows if r.device == dev.id and group in r.groups and r.network == net),
+                key=lambda r: _x(r, group),
             )
             if not rs:
                 continue
-            xs = [r[xkey] for r in rs]
-            stats = [r["nerfhub"][key] for r in rs]
+            xs = [_x(r, group) for r in rs]
+            stats = [r.nerfhub.figure(key) for r in rs]
             err = [[e * scale for e in side] for side in _err(stats)]
             ax.errorbar(
                 xs,
@@ -224,15 +234,15 @@ def sweep(
                 fmt="-o",
                 color=f"C{i}",
                 capsize=3,
-                label=dev["id"] + (" (sim.)" if dev["simulated"] else ""),
+                label=dev.id + (" (sim.)" if dev.simulated else ""),
             )
-            base = rs[0]["baseline"][key]
+            base = rs[0].baseline.figure(key)
             ax.axhline(_med(base) * scale, color=f"C{i}", ls=":", lw=0.8)
         if key == "fps":
             ax.set_yscale("log")
         ax.set_xlabel(xlabel, fontsize=8)
         ax.set_ylabel(ylabel, fontsize=8)
-        ax.set_xticks(sorted({r[xkey] for r in rows if group in r["groups"]}))
+        ax.set_xticks(sorted({_x(r, group) for r in rows if group in r.groups}))
     axes[0].legend(fontsize=6)
     fig_no = "17" if group == "fps" else "18"
     fig.suptitle(f"{scene}: {xlabel} sweep ({net} network; dotted: baseline per device)", size=9)
@@ -241,8 +251,8 @@ def sweep(
 
 def networks(
     scene: str,
-    rows: list[dict[str, Any]],
-    devices: list[dict[str, Any]],
+    rows: list[ComparisonRow],
+    devices: list[DeviceClass],
     nets: list[str],
     out: Path,
 ) -> str:
@@ -251,9 +261,9 @@ def networks(
     fig, (ax, ax2) = plt.subplots(1, 2, figsize=(9.6, 3.4))
     width = 0.8 / max(1, 2 * len(devices))
     for i, dev in enumerate(devices):
-        found = [_row(rows, device=dev["id"], context="default", network=n) for n in nets]
+        found = [_row(rows, dev.id, n) for n in nets]
         for j, (tag, name) in enumerate(TAGS):
-            stats = [None if r is None else r[tag]["latency_ms"] for r in found]
+            stats = [None if r is None else r.side(tag).latency_ms for r in found]
             xs = np.arange(len(nets)) + (2 * i + j - len(devices) + 0.5) * width
             ax.bar(
                 xs,
@@ -264,19 +274,17 @@ def networks(
                 color=f"C{i}",
                 hatch=None if tag == "nerfhub" else "///",
                 alpha=1.0 if tag == "nerfhub" else 0.5,
-                label=f"{dev['id']} {name}",
+                label=f"{dev.id} {name}",
             )
         ax2.plot(
             nets,
             [
-                np.nan
-                if r is None or r["latency_reduction"] is None
-                else 100 * r["latency_reduction"]
+                np.nan if r is None or r.latency_reduction is None else 100 * r.latency_reduction
                 for r in found
             ],
             "-o",
             color=f"C{i}",
-            label=dev["id"] + (" (simulated)" if dev["simulated"] else ""),
+            label=dev.id + (" (simulated)" if dev.simulated else ""),
         )
     ax.set_xticks(range(len(nets)), nets, fontsize=7)
     ax.set_yscale("log")
@@ -339,8 +347,8 @@ def smf_gains(scene: str, fig24: dict[str, Any], out: Path) -> str:
 
 def scene_plots(
     scene: str,
-    rows: list[dict[str, Any]],
-    devices: list[dict[str, Any]],
+    rows: list[ComparisonRow],
+    devices: list[DeviceClass],
     nets: list[str],
     headline_net: str,
     sweep_net: str,
