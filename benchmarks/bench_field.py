@@ -30,7 +30,7 @@ from typing import Any
 
 import numpy as np
 
-from nerfhub.offline.data.dataset import load_dataset
+from nerfhub.offline.data.load import load_dataset
 from nerfhub.offline.train import field
 from nerfhub.offline.train.pipeline import downscale_for
 from nerfhub.offline.train.presets import preset

@@ -32,16 +32,10 @@ from nerfhub.server.metrics import HELP, Metrics
 from nerfhub.server.origin import OriginSource, Source
 from nerfhub.server.scenes import handle_cameras, handle_scene, handle_scene_list, published
 from nerfhub.server.settings import MAX_BODY_BYTES, Settings
+from nerfhub.server.state import CODED, METRICS, RATE, SETTINGS, SOURCE, STARTED, TOKEN
 
 log = logging.getLogger("nerfhub.server")
 
-SETTINGS = web.AppKey("settings", Settings)
-SOURCE = web.AppKey("source", Source)
-METRICS = web.AppKey("metrics", Metrics)
-TOKEN = web.AppKey("admin_token", str)
-STARTED = web.AppKey("started", float)
-RATE = web.AppKey("lut_rate", dict)
-CODED = web.AppKey("coded_blobs", CodedMemo)
 
 PACKAGED_CLIENT = Path(__file__).resolve().parent.parent / "client"
 

@@ -32,6 +32,7 @@ from nerfhub.server.ranges import (
     multipart_parts,
     multipart_trailer,
 )
+from nerfhub.server.state import CODED, METRICS, SETTINGS, SOURCE
 
 #: headers a browser script may read from a blob response (CORS exposes nothing beyond
 #: the safelisted ones unless told: docs/facts.md § Browsers and HTTP)
@@ -288,8 +289,6 @@ def _from_memory(
 
 
 async def handle_asset(request: web.Request) -> web.StreamResponse:
-    from nerfhub.server.app import CODED, METRICS, SETTINGS, SOURCE
-
     source: Source = request.app[SOURCE]
     metrics = request.app[METRICS]
     memo = request.app[CODED] if request.app[SETTINGS].content_coding else None

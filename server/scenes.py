@@ -24,6 +24,7 @@ from nerfhub.server.conditional import none_match
 from nerfhub.server.context import ACCEPT_CH, Context, parse_context
 from nerfhub.server.negotiate import Choice, negotiate
 from nerfhub.server.origin import SceneCatalog, Source
+from nerfhub.server.state import METRICS, SETTINGS, SOURCE
 
 #: the response header naming the normalized context of a manifest (Context.cache_key())
 CONTEXT_HEADER = "NeRF-Context"
@@ -109,8 +110,6 @@ async def published(source: Source) -> AsyncIterator[tuple[str, SceneCatalog]]:
 
 
 async def handle_scene_list(request: web.Request) -> web.Response:
-    from nerfhub.server.app import SOURCE
-
     if request.query:
         raise InputError("GET /scenes takes no query parameters")
     out = []
@@ -135,8 +134,6 @@ async def handle_scene_list(request: web.Request) -> web.Response:
 
 
 async def handle_scene(request: web.Request) -> web.Response:
-    from nerfhub.server.app import METRICS, SETTINGS, SOURCE
-
     check_query(request.query)
     ctx = parse_context(request.headers, request.query)
     source = request.app[SOURCE]
@@ -198,8 +195,6 @@ async def handle_cameras(request: web.Request) -> web.Response:
     view (``/?scene=NAME&view=SPLIT:INDEX``). ``?view=SPLIT:INDEX``: only that camera (a
     deep link's first frame needs no other, and a scene's full list is large). Not
     negotiated; its ETag is the catalog's (and the view's)."""
-    from nerfhub.server.app import SOURCE
-
     view = _view(request.query)
     cat = await request.app[SOURCE].catalog(request.match_info["name"])
     etag = f'"{cat.sha256}"' if view is None else f'"{cat.sha256}-{view[0]}-{view[1]}"'

@@ -7,7 +7,7 @@ dependency hides behind a lazy import:
   ``nerfhub.cache``, ``nerfhub.server`` and each stage of ``nerfhub.offline``;
 - the direction is ``offline → cache ← server``, everything → core, and only the CLI (and
   ``python -m nerfhub``) may import the CLI;
-- the units' import graph has no cycle.
+- neither the units' import graph nor the modules' has a cycle.
 """
 
 from __future__ import annotations
@@ -126,6 +126,26 @@ def test_dependencies_point_the_documented_way(unit: str) -> None:
 def test_no_import_cycle_between_packages_or_stages() -> None:
     try:
         tuple(graphlib.TopologicalSorter(_graph()).static_order())
+    except graphlib.CycleError as cycle:
+        pytest.fail(f"import cycle: {' -> '.join(cycle.args[1])}")
+
+
+def test_no_import_cycle_between_modules() -> None:
+    sources = _sources()
+    graph: dict[str, set[str]] = {}
+    for module, path in sources.items():
+        if module == "nerfhub.__main__":
+            continue
+        targets = set()
+        for target in _imports(path, module):
+            while target not in sources and "." in target:
+                target = target.rpartition(".")[0]
+            # a package's __init__ is a docstring (or a re-export of its entry point)
+            if target != module and sources[target].name != "__init__.py":
+                targets.add(target)
+        graph[module] = targets
+    try:
+        tuple(graphlib.TopologicalSorter(graph).static_order())
     except graphlib.CycleError as cycle:
         pytest.fail(f"import cycle: {' -> '.join(cycle.args[1])}")
 

@@ -49,8 +49,8 @@ def run_info(args: argparse.Namespace) -> int:
     configure()
     import json
 
-    from nerfhub.offline.data.dataset import load_dataset
     from nerfhub.offline.data.info import describe, format_info
+    from nerfhub.offline.data.load import load_dataset
 
     info = describe(load_dataset(args.data_dir, load_images=False))
     print(json.dumps(info, indent=2) if args.json else format_info(info))

@@ -143,36 +143,3 @@ def detect_format(root: Path) -> DatasetFormat:
         "no poses file: expected transforms_{train,val,test}.json (Blender layout) "
         "or poses_bounds.npy (LLFF layout)",
     )
-
-
-def load_dataset(
-    root: Path | str,
-    *,
-    splits: tuple[str, ...] | None = None,
-    downscale: int = 1,
-    load_images: bool = True,
-    llff_factor: int | None = None,
-) -> SceneDataset:
-    """Open a dataset folder of either layout.
-
-    Args:
-        root: the dataset folder.
-        splits: which splits to load (default: all the layout has).
-        downscale: extra integer downscale by area averaging (1 = none).
-        load_images: decode the images (False: cameras and validated headers only).
-        llff_factor: LLFF only, which ``images_N`` folder to read (default: the smallest
-            N present, i.e. the largest images).
-    """
-    root = Path(root)
-    if isinstance(downscale, bool) or not isinstance(downscale, int) or downscale < 1:
-        raise InputError(f"downscale must be an integer >= 1, got {downscale!r}")
-    fmt = detect_format(root)
-    if fmt == "blender":
-        from nerfhub.offline.data.blender import load_blender
-
-        return load_blender(root, splits=splits, downscale=downscale, load_images=load_images)
-    from nerfhub.offline.data.llff import load_llff
-
-    return load_llff(
-        root, splits=splits, downscale=downscale, load_images=load_images, factor=llff_factor
-    )

@@ -30,7 +30,7 @@ def smf_table(
     """``{"views": N, "cells": {"W:D": {plain_db, tuned_db, gain_db}}}``: mean PSNR over
     every ``every``-th test view of ``data`` (at ``1/factor`` resolution) with and without
     SMF."""
-    from nerfhub.offline.data.dataset import load_dataset
+    from nerfhub.offline.data.load import load_dataset
     from nerfhub.offline.render.metrics import psnr
     from nerfhub.offline.render.reference import SceneRenderer
     from nerfhub.offline.scene.atlas import truncate_bits

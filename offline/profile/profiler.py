@@ -312,7 +312,7 @@ def _stored(points: Sequence[Point], max_variants: int) -> tuple[list[int], list
 def load_ground_truth(rep: Representation, cameras_idx: Sequence[int]) -> list[np.ndarray] | None:
     """The training images of the sampled views at the representation's resolution, when
     the dataset it was trained from is still where its metadata says."""
-    from nerfhub.offline.data.dataset import load_dataset
+    from nerfhub.offline.data.load import load_dataset
 
     data = rep.metadata.get("dataset")
     if not data or not Path(str(data)).exists():

@@ -19,8 +19,8 @@ from nerfhub.cache.catalog import Catalogs
 from nerfhub.cache.schema import check_scene_name
 from nerfhub.cache.store import BlobStore
 from nerfhub.offline.data.builtin import BuiltinSceneConfig, write_builtin_scene
-from nerfhub.offline.data.dataset import load_dataset
 from nerfhub.offline.data.info import describe, format_info
+from nerfhub.offline.data.load import load_dataset
 from nerfhub.offline.profile.profiler import ProfileConfig, ProgressFn
 from nerfhub.offline.publish.build import build_scene, format_summary, scene_work
 from nerfhub.offline.runtime.jax_cache import home as default_home

@@ -21,8 +21,9 @@ from numpy.typing import NDArray
 
 from nerfhub.atomic import atomic_directory
 from nerfhub.errors import InputError
-from nerfhub.offline.data.dataset import Frame, load_dataset
+from nerfhub.offline.data.dataset import Frame
 from nerfhub.offline.data.images import write_png
+from nerfhub.offline.data.load import load_dataset
 from nerfhub.offline.render.metrics import SetScores, score_set
 from nerfhub.offline.render.reference import SceneRenderer
 from nerfhub.offline.scene.representation import Representation

@@ -36,7 +36,8 @@ from numpy.typing import NDArray
 from nerfhub.atomic import atomic_write_bytes, atomic_write_text
 from nerfhub.errors import InputError
 from nerfhub.offline.data.camera import Camera
-from nerfhub.offline.data.dataset import SceneDataset, load_dataset
+from nerfhub.offline.data.dataset import SceneDataset
+from nerfhub.offline.data.load import load_dataset
 from nerfhub.offline.render.metrics import psnr, ssim
 from nerfhub.offline.render.pixels import build_pixel_set
 from nerfhub.offline.render.reference import SceneRenderer

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from nerfhub.offline.data.dataset import load_dataset
+from nerfhub.offline.data.load import load_dataset
 from nerfhub.offline.scene.mlp import MLPWeights, SlimmableMLP
 from nerfhub.offline.scene.representation import Representation
 from tests.offline.scenes import quad, quadrant_atlas

@@ -340,8 +340,8 @@ async def test_admin_needs_the_bearer_token(client: Any) -> None:
 def test_generated_admin_token_file_is_private(
     store: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    from nerfhub.server.app import TOKEN as TOKEN_KEY
     from nerfhub.server.app import create_app
+    from nerfhub.server.state import TOKEN as TOKEN_KEY
 
     monkeypatch.delenv("NERFHUB_ADMIN_TOKEN", raising=False)
     app = create_app(Settings(store=store))

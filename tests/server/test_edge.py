@@ -23,9 +23,10 @@ from nerfhub.cache.catalog import Catalogs
 from nerfhub.cache.lut import LUTStore
 from nerfhub.cache.schema import catalog_blobs
 from nerfhub.cache.store import BlobStore
-from nerfhub.server.app import METRICS, SOURCE, create_app
+from nerfhub.server.app import create_app
 from nerfhub.server.edge import EdgeSource
 from nerfhub.server.settings import Settings
+from nerfhub.server.state import METRICS, SOURCE
 from tests.cache.factories import make_catalog
 from tests.server.conftest import TOKEN, longest_stall, slowed
 from tests.server.test_app import REPORT, SERVED, _parse_multipart

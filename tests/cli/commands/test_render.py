@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from nerfhub.offline.data.dataset import load_dataset
+from nerfhub.offline.data.load import load_dataset
 from nerfhub.offline.scene.mlp import MLPWeights, SlimmableMLP
 from nerfhub.offline.scene.representation import Representation
 from tests.cli.conftest import nerfhub

@@ -11,8 +11,9 @@ import numpy as np
 import pytest
 
 from nerfhub.offline.data.blender import load_blender
-from nerfhub.offline.data.dataset import DatasetError, load_dataset
+from nerfhub.offline.data.dataset import DatasetError
 from nerfhub.offline.data.downscale import area_downscale
+from nerfhub.offline.data.load import load_dataset
 
 
 def composited(pixels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -360,7 +360,7 @@ def test_existing_empty_out_dir_is_filled(tmp_path: Path) -> None:
 
 
 def test_loads_as_blender_dataset(small_scene: Path) -> None:
-    from nerfhub.offline.data.dataset import load_dataset
+    from nerfhub.offline.data.load import load_dataset
 
     ds = load_dataset(small_scene)
     assert ds.format == "blender"

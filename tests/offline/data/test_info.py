@@ -12,8 +12,9 @@ import pytest
 
 from nerfhub.offline.data.blender import load_blender
 from nerfhub.offline.data.camera import Camera
-from nerfhub.offline.data.dataset import Frame, SceneDataset, Split, load_dataset
+from nerfhub.offline.data.dataset import Frame, SceneDataset, Split
 from nerfhub.offline.data.info import describe, format_info
+from nerfhub.offline.data.load import load_dataset
 
 
 def test_describe_blender(make_blender) -> None:

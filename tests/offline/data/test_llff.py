@@ -7,7 +7,7 @@ import shutil
 import numpy as np
 import pytest
 
-from nerfhub.offline.data.dataset import DatasetError, load_dataset
+from nerfhub.offline.data.dataset import DatasetError
 from nerfhub.offline.data.downscale import area_downscale
 from nerfhub.offline.data.llff import (
     average_pose,
@@ -16,6 +16,7 @@ from nerfhub.offline.data.llff import (
     load_llff,
     normalize_llff,
 )
+from nerfhub.offline.data.load import load_dataset
 
 # An OpenGL camera with identity rotation, written in LLFF's [down, right, back] columns.
 LLFF_OF_GL_IDENTITY = np.array([[0.0, 1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])

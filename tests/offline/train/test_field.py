@@ -11,7 +11,8 @@ import pytest
 
 from nerfhub.errors import InputError
 from nerfhub.offline.data.camera import Camera, look_at
-from nerfhub.offline.data.dataset import SceneDataset, load_dataset
+from nerfhub.offline.data.dataset import SceneDataset
+from nerfhub.offline.data.load import load_dataset
 from nerfhub.offline.train.checkpoint import Checkpointer, TrainingDiverged
 from nerfhub.offline.train.field import (
     ActiveSet,

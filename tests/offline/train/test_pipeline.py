@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from nerfhub.errors import InputError
-from nerfhub.offline.data.dataset import load_dataset
+from nerfhub.offline.data.load import load_dataset
 from nerfhub.offline.render.metrics import psnr
 from nerfhub.offline.render.reference import SceneRenderer
 from nerfhub.offline.scene.atlas import truncate_bits

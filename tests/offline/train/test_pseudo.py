@@ -54,7 +54,7 @@ def test_a_forward_scenes_pseudo_views_are_rendered_once_and_cached(
 ) -> None:
     from dataclasses import replace
 
-    from nerfhub.offline.data.dataset import load_dataset
+    from nerfhub.offline.data.load import load_dataset
     from nerfhub.offline.train import pipeline as train
     from nerfhub.offline.train.field import FieldResult
     from nerfhub.offline.train.presets import preset
