@@ -8,8 +8,8 @@ training PSNR of the last 50 steps, the field's own PSNR on the test views (volu
 rendered, 0.5 voxel apart whatever the training spacing) and the active fraction.
 
 - ``--compare adam``: forced dense (every node trained every step, as before the active
-  sets) against forced sparse (``field.ActiveSet``: the nodes a sample can reach, lazy
-  Adam). The build itself picks the form per occupancy refresh (``field.DENSE_FROM``).
+  sets) against forced sparse (``active_set.ActiveSet``: the nodes a sample can reach, lazy
+  Adam). The build itself picks the form per occupancy refresh (``active_set.DENSE_FROM``).
 - ``--compare spacing``: samples 0.5 voxel apart against 1 voxel (``step_voxels``; the
   default preset trains forward-facing scenes at 1, ``TrainConfig.forward_step_voxels``).
 
@@ -31,7 +31,7 @@ from typing import Any
 import numpy as np
 
 from nerfhub.offline.data.load import load_dataset
-from nerfhub.offline.train import field
+from nerfhub.offline.train import active_set, field, field_views
 from nerfhub.offline.train.pipeline import downscale_for
 from nerfhub.offline.train.presets import preset
 from nerfhub.offline.train.space import space_for
@@ -45,13 +45,13 @@ DATA = {
 
 def test_psnr(result: field.FieldResult, scene: Path, downscale: int) -> float:
     """The trained field's PSNR on the scene's test views (every 8th where there are more
-    than 25, as issue 3 scores lego: 25 of 200), rendered by ``field.render_views`` (samples
-    0.5 voxel apart, white where a ray meets no occupied cell)."""
+    than 25, as issue 3 scores lego: 25 of 200), rendered by ``field_views.render_field_views``
+    (samples 0.5 voxel apart, white where a ray meets no occupied cell)."""
     test = load_dataset(scene, splits=("test",), downscale=downscale).split("test")
     assert test.images is not None
     every = 8 if len(test.frames) > 25 else 1
     frames, images = test.frames[::every], list(test.images)[::every]
-    views = field.render_views(result, [f.camera for f in frames])
+    views = field_views.render_field_views(result, [f.camera for f in frames])
     mse = float(np.mean([np.mean((v - img) ** 2) for v, img in zip(views, images, strict=True)]))
     return -10.0 * math.log10(max(mse, 1e-10))
 
@@ -79,9 +79,9 @@ def run(
         losses.append(info["loss"])
         active.append(info["active"])
 
-    saved = field.DENSE_FROM, field.DENSE_BELOW_NODES
+    saved = active_set.DENSE_FROM, active_set.DENSE_BELOW_NODES
     if dense_from is not None:
-        field.DENSE_FROM, field.DENSE_BELOW_NODES = dense_from, 0
+        active_set.DENSE_FROM, active_set.DENSE_BELOW_NODES = dense_from, 0
     try:
         t = time.perf_counter()
         result = field.train_field(
@@ -94,7 +94,7 @@ def run(
         )
         seconds = time.perf_counter() - t
     finally:
-        field.DENSE_FROM, field.DENSE_BELOW_NODES = saved
+        active_set.DENSE_FROM, active_set.DENSE_BELOW_NODES = saved
     res = cfg.field.resolution
     return {
         "seconds": round(seconds, 1),

@@ -25,7 +25,8 @@ from pathlib import Path
 
 from nerfhub.cache.knobs import baseline_knobs
 from nerfhub.errors import InputError
-from nerfhub.offline.profile.profiler import _Context, _Spec, load_ground_truth, one_blas_thread
+from nerfhub.offline.profile.parallel import EvalContext, EvalSpec, one_blas_thread
+from nerfhub.offline.profile.profiler import load_ground_truth
 from nerfhub.offline.profile.quality import reference_images, sample_views
 from nerfhub.offline.profile.search import SearchConfig, search_width
 from nerfhub.offline.publish.build import scene_work
@@ -60,8 +61,10 @@ def main(argv: list[str] | None = None) -> int:
         refs = reference_images(model, cams)
         gt = load_ground_truth(model, views)
         has_base = base_dir.is_dir()
-        spec = _Spec(str(model_dir), str(base_dir) if has_base else None, cams, refs, gt, str(tmp))
-        ctx = _Context(spec)
+        spec = EvalSpec(
+            str(model_dir), str(base_dir) if has_base else None, cams, refs, gt, str(tmp)
+        )
+        ctx = EvalContext(spec)
         bc = ctx.baseline_costs or ctx.costs
         ref_size = float(bc.size(baseline_knobs(bc.rep.widths[0])))
         config = replace(

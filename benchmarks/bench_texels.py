@@ -9,8 +9,8 @@ texels, one per triangle): triangles of a triangulated grid, each texel's neighb
 ≤ 3 triangles sharing an edge with it, texel ids shuffled as marching cubes and the atlas
 packing leave them (no locality). Timed side by side in one process:
 
-- ``autodiff``: ``jax.grad(texels.smoothness)`` (a scatter-add of every pair);
-- ``written``: ``texels.smoothness_grad`` from computed features (gathers only);
+- ``autodiff``: ``jax.grad(smoothness.smoothness)`` (a scatter-add of every pair);
+- ``written``: ``smoothness.smoothness_grad`` from computed features (gathers only);
 - ``step prior`` / ``step none``: ``train_texels`` at width 64 on a random pixel set (8192
   pixels a step, 2×2 supersampled), with the prior (``smooth_weight`` 0.3) and without.
 """
@@ -30,12 +30,8 @@ import numpy as np
 
 from nerfhub.offline.render.pixels import PixelSet
 from nerfhub.offline.train.presets import preset
-from nerfhub.offline.train.texels import (
-    neighbour_table,
-    smoothness,
-    smoothness_grad,
-    train_texels,
-)
+from nerfhub.offline.train.smoothness import neighbour_table, smoothness, smoothness_grad
+from nerfhub.offline.train.texels import train_texels
 
 
 def grid_pairs(n_texels: int, seed: int = 0) -> tuple[int, np.ndarray]:

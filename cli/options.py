@@ -171,7 +171,7 @@ def search_config(args: argparse.Namespace, seed: int) -> SearchConfig:
 
 def profile_config(args: argparse.Namespace, seed: int) -> ProfileConfig:
     """The profiling settings of the store options (``--workers`` 0: the profiler picks by
-    the CPU count, ``profiler.auto_workers``)."""
+    the CPU count, ``parallel.auto_workers``)."""
     from nerfhub.offline.profile.profiler import ProfileConfig
 
     if args.workers < 0:

@@ -26,13 +26,14 @@ from nerfhub.server.assets import EXPOSE, handle_asset
 from nerfhub.server.coding import CodedMemo
 from nerfhub.server.conditional import none_match
 from nerfhub.server.context import ACCEPT_CH, HEADER_DEVICE, HEADER_FPS, HEADER_TOLERANCE
-from nerfhub.server.edge import GENERATION_HEADER, EdgeSource, NotInEdgeMode, check_admin_body
+from nerfhub.server.edge import EdgeSource, NotInEdgeMode, check_admin_body
 from nerfhub.server.errors import errors_middleware
 from nerfhub.server.metrics import HELP, Metrics
 from nerfhub.server.origin import OriginSource, Source
 from nerfhub.server.scenes import handle_cameras, handle_scene, handle_scene_list, published
 from nerfhub.server.settings import MAX_BODY_BYTES, Settings
 from nerfhub.server.state import CODED, METRICS, RATE, SETTINGS, SOURCE, STARTED, TOKEN
+from nerfhub.server.upstream import GENERATION_HEADER
 
 log = logging.getLogger("nerfhub.server")
 

@@ -22,7 +22,8 @@ from nerfhub.server.conditional import (
     evaluate,
     parse_repr_digest_value,
 )
-from nerfhub.server.edge import EdgeSource, Fill
+from nerfhub.server.edge import EdgeSource
+from nerfhub.server.fills import Fill
 from nerfhub.server.metrics import Metrics
 from nerfhub.server.origin import BlobFile, Source, sniff_media_type
 from nerfhub.server.ranges import (

@@ -66,7 +66,8 @@ def run_builtin(args: argparse.Namespace) -> int:
     from dataclasses import replace
 
     from nerfhub.cli.progress import Bars
-    from nerfhub.offline.data.builtin import BuiltinSceneConfig, write_builtin_scene
+    from nerfhub.offline.data.builtin import write_builtin_scene
+    from nerfhub.offline.data.builtin_scene import BuiltinSceneConfig
 
     overrides = {"size": args.size, "n_train": args.train, "n_val": args.val, "n_test": args.test}
     config = replace(BuiltinSceneConfig(), **{k: v for k, v in overrides.items() if v is not None})

@@ -6,7 +6,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from nerfhub.atomic import atomic_write_bytes
-from nerfhub.offline.profile.profiler import SceneProfile
+from nerfhub.offline.profile.results import SceneProfile
 
 
 def _save(fig: object, path: Path) -> None:

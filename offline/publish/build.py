@@ -20,15 +20,12 @@ from typing import Any
 from nerfhub.atomic import atomic_write_text
 from nerfhub.cache.schema import check_scene_name
 from nerfhub.errors import InputError
-from nerfhub.offline.profile.profiler import (
-    ProfileConfig,
-    ProgressFn,
-    SceneProfile,
-    profile_scene,
-)
+from nerfhub.offline.profile.profiler import ProfileConfig, profile_scene
+from nerfhub.offline.profile.results import SceneProfile
 from nerfhub.offline.runtime.distributed import Jobs
+from nerfhub.offline.runtime.progress import SearchProgress, StageProgress
 from nerfhub.offline.scene.representation import Representation
-from nerfhub.offline.train.pipeline import Progress, format_report, train_scene
+from nerfhub.offline.train.pipeline import format_report, train_scene
 from nerfhub.offline.train.presets import TrainConfig
 
 #: the stages ``build_scene`` announces to its ``on_stage`` hook, in order
@@ -109,7 +106,7 @@ def profile_stored(
     config: ProfileConfig,
     *,
     report_path: Path | str | None = None,
-    progress: ProgressFn | None = None,
+    progress: SearchProgress | None = None,
     log: Callable[[str], None] = print,
     provenance: Mapping[str, Any] | None = None,
     jobs: Jobs | None = None,
@@ -184,8 +181,8 @@ def build_scene(
     jobs: Jobs | None = None,
     report_path: Path | str | None = None,
     provenance: Mapping[str, Any] | None = None,
-    train_progress: Progress | None = None,
-    profile_progress: ProgressFn | None = None,
+    train_progress: StageProgress | None = None,
+    profile_progress: SearchProgress | None = None,
     log: Callable[[str], None] = print,
     on_stage: Callable[[str], None] | None = None,
 ) -> dict[str, Any]:

@@ -18,13 +18,14 @@ from typing import Any
 from nerfhub.cache.catalog import Catalogs
 from nerfhub.cache.schema import check_scene_name
 from nerfhub.cache.store import BlobStore
-from nerfhub.offline.data.builtin import BuiltinSceneConfig, write_builtin_scene
+from nerfhub.offline.data.builtin import write_builtin_scene
+from nerfhub.offline.data.builtin_scene import BuiltinSceneConfig
 from nerfhub.offline.data.info import describe, format_info
 from nerfhub.offline.data.load import load_dataset
-from nerfhub.offline.profile.profiler import ProfileConfig, ProgressFn
+from nerfhub.offline.profile.profiler import ProfileConfig
 from nerfhub.offline.publish.build import build_scene, format_summary, scene_work
 from nerfhub.offline.runtime.jax_cache import home as default_home
-from nerfhub.offline.train.pipeline import Progress
+from nerfhub.offline.runtime.progress import SearchProgress, StageProgress
 from nerfhub.offline.train.presets import TrainConfig
 
 #: the scene name of the built-in scene
@@ -70,8 +71,8 @@ def build_demo(
     profiling: ProfileConfig,
     *,
     render_progress: Callable[[int, int], None] | None = None,
-    train_progress: Progress | None = None,
-    profile_progress: ProgressFn | None = None,
+    train_progress: StageProgress | None = None,
+    profile_progress: SearchProgress | None = None,
     log: Callable[[str], None] = print,
 ) -> dict[str, Any] | None:
     """Render the built-in scene unless it is there, then build it into ``demo.store``

@@ -29,7 +29,7 @@ from nerfhub.offline.encode.encoders import (
     texture_key,
     variant_mlp,
 )
-from nerfhub.offline.profile.profiler import Point, SceneProfile
+from nerfhub.offline.profile.results import Point, SceneProfile
 from nerfhub.offline.runtime.progress import progress_bar
 from nerfhub.offline.scene.atlas import FeatureAtlas
 from nerfhub.offline.scene.representation import Representation

@@ -96,6 +96,19 @@ class Checkpointer:
         self.path.unlink(missing_ok=True)
 
 
+def resume(
+    checkpointer: Checkpointer | None, fingerprint: Any, mismatch: str
+) -> tuple[int, Any, dict[str, Any]] | None:
+    """The last save of ``checkpointer`` (None: no checkpointer, or nothing saved yet); a
+    save made under another ``fingerprint`` is refused with ``mismatch`` as the message."""
+    if checkpointer is None:
+        return None
+    saved = checkpointer.load()
+    if saved is not None and saved[2].get("fingerprint") != fingerprint:
+        raise InputError(f"{checkpointer.path}: {mismatch}; clear it to restart")
+    return saved
+
+
 def leaves(tree: Any) -> list[np.ndarray]:
     """The leaves of a JAX pytree as numpy arrays (for saving optax states)."""
     import jax

@@ -15,8 +15,13 @@ surface is cached. Given ``jobs`` (a Dask cluster or local worker processes,
 ``offline/runtime/distributed.py``), the independent jobs after the texels — the baseline's
 training and every ``(width, bits)`` SMF job — run there in parallel, each with its own
 checkpoint, and give the same model and baseline as the sequential loops.
-``work/config.json`` pins the settings; rerunning with other settings is refused rather
-than silently mixing two runs.
+``work/stages.json`` fingerprints each stage's inputs: a rerun with other settings
+recomputes the first stage whose settings changed and every later one, never mixing two
+runs' results.
+
+The stages before the texels and the work folder's bookkeeping are in
+``offline/train/stages.py``, the parallel jobs in ``offline/train/jobs.py``; this
+module runs them in order, then writes the representations and the report.
 """
 
 from __future__ import annotations
@@ -26,43 +31,40 @@ import math
 import resource
 import time
 from collections.abc import Callable
-from dataclasses import asdict, replace
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
 
-from nerfhub.atomic import atomic_write_bytes, atomic_write_text
+from nerfhub.atomic import atomic_write_text
 from nerfhub.errors import InputError
-from nerfhub.offline.data.camera import Camera
 from nerfhub.offline.data.dataset import SceneDataset
 from nerfhub.offline.data.load import load_dataset
 from nerfhub.offline.render.metrics import psnr, ssim
 from nerfhub.offline.render.pixels import build_pixel_set
 from nerfhub.offline.render.reference import SceneRenderer
-from nerfhub.offline.runtime.distributed import Jobs, report
+from nerfhub.offline.runtime.distributed import Jobs
+from nerfhub.offline.runtime.progress import StageProgress
 from nerfhub.offline.scene.atlas import FeatureAtlas
-from nerfhub.offline.scene.mesh import Mesh
-from nerfhub.offline.scene.mlp import MLPWeights, SlimmableMLP, weights_from_dict
+from nerfhub.offline.scene.mlp import SlimmableMLP
 from nerfhub.offline.scene.representation import Representation
 from nerfhub.offline.train.checkpoint import Checkpointer
-from nerfhub.offline.train.field import (
-    FieldConfig,
-    FieldResult,
-    hull_box,
-    render_views,
-    train_field,
-)
+from nerfhub.offline.train.jobs import parallel_jobs
 from nerfhub.offline.train.presets import TrainConfig
-from nerfhub.offline.train.pseudo import midway_cameras
-from nerfhub.offline.train.smf import finetune_smf, smf_job, smf_jobs
-from nerfhub.offline.train.space import SceneSpace, space_for
-from nerfhub.offline.train.surface import TexelMesh, build_surface, face_centroids, texel_neighbours
-from nerfhub.offline.train.texels import TexelTrainConfig, TexelTrainResult, train_texels
+from nerfhub.offline.train.smf import finetune_smf
+from nerfhub.offline.train.space import space_for
+from nerfhub.offline.train.stages import (
+    initial_logits,
+    stage_field,
+    stage_fingerprints,
+    stage_pseudo,
+    stage_surface,
+    sync_work,
+)
+from nerfhub.offline.train.surface import texel_neighbours
+from nerfhub.offline.train.texels import TexelTrainResult, train_texels
 
-#: A progress sink: ``(stage, done, total, info)``; the CLI draws bars from it.
-Progress = Callable[[str, int, int, dict[str, Any]], None]
 EVAL_EVERY = 8  # issue #3 scores every 8th test view of synthetic scenes; LLFF's test
 # split is itself every 8th image, so all of it is scored
 
@@ -78,270 +80,6 @@ def downscale_for(ds: SceneDataset, config: TrainConfig) -> int:
             f"{target} px (use --set {ds.scene_type}_width=... with a divisor)"
         )
     return ds.width // target
-
-
-STAGES = ("field", "surface", "texels", "smf", "baseline")
-_ARTIFACTS = {
-    "field": ("field.ckpt.npz", "field.npz"),
-    "surface": ("pseudo.npz", "surface.npz"),
-    "texels": ("texels.ckpt.npz",),
-    "smf": ("smf.ckpt.npz",),
-    "baseline": ("baseline.ckpt.npz",),
-}
-
-
-def stage_fingerprints(data_dir: Path, config: TrainConfig) -> dict[str, Any]:
-    """What each stage's result depends on: its own settings and every earlier stage's."""
-    field = {
-        "data": str(Path(data_dir).resolve()),
-        "synthetic_width": config.synthetic_width,
-        "forward_width": config.forward_width,
-        "forward_step_voxels": config.forward_step_voxels,
-        "forward_fine_steps": config.forward_fine_steps,
-        "forward_tv_weight": config.forward_tv_weight,
-        "forward_mask_weight": config.forward_mask_weight,
-        "synthetic_box": config.synthetic_box,
-        "field": asdict(config.field),
-    }
-    surface = {
-        **field,
-        "surface_alpha": config.surface_alpha,
-        "supersample": config.supersample,
-        "texels_per_triangle": config.texels_per_triangle,
-        "forward_pseudo_views": config.forward_pseudo_views,
-        "surface_method": 5,  # bump when the extraction itself changes (cached surfaces)
-    }
-    texels = {**surface, "texels": asdict(config.texels)}
-    out = {
-        "field": field,
-        "surface": surface,
-        "texels": texels,
-        "smf": {**texels, "smf": asdict(config.smf)},
-        "baseline": texels,
-    }
-    return json.loads(json.dumps(out))  # canonical (tuples become lists)
-
-
-def sync_work(work: Path, fingerprints: dict[str, Any], log: Callable[[str], None]) -> list[str]:
-    """Discard the checkpoints and caches of every stage whose inputs changed since they
-    were written (and so of every later stage); returns the stages that must run."""
-    path = work / "stages.json"
-    saved = json.loads(path.read_text()) if path.exists() else {}
-    stale = [stage for stage in STAGES if saved.get(stage) != fingerprints[stage]]
-    changed = [st for st in stale if st in saved]
-    if changed:
-        log(f"settings changed: recomputing {', '.join(changed)} (earlier stages are reused)")
-    for stage in stale:
-        for name in _ARTIFACTS[stage]:
-            (work / name).unlink(missing_ok=True)
-    atomic_write_text(path, json.dumps(fingerprints, indent=1))
-    return stale
-
-
-def field_config(config: TrainConfig, scene_type: str) -> FieldConfig:
-    """The field stage's settings for a scene type (``TrainConfig.forward_step_voxels``,
-    ``forward_fine_steps``, ``forward_tv_weight``, ``forward_mask_weight``)."""
-    field = config.field
-    if scene_type != "forward":
-        return field
-    if config.forward_step_voxels is not None:
-        field = replace(field, step_voxels=config.forward_step_voxels)
-    if config.forward_fine_steps is not None:
-        field = replace(field, fine_steps=config.forward_fine_steps)
-    if config.forward_tv_weight is not None:
-        field = replace(field, tv_weight=config.forward_tv_weight)
-    if config.forward_mask_weight is not None:
-        field = replace(field, mask_weight=config.forward_mask_weight)
-    return field
-
-
-def _stage_field(
-    work: Path, space: SceneSpace, ds: SceneDataset, config: TrainConfig, progress: Progress
-) -> FieldResult:
-    cache = work / "field.npz"
-    train = ds.split("train")
-    assert train.images is not None  # loaded with images
-    assert train.alpha is not None
-    if cache.exists():
-        with np.load(cache) as z:
-            if "lo" in z:  # the box the field was fitted in (``synthetic_box``)
-                space = space.with_bounds(z["lo"], z["hi"])
-            return FieldResult(z["density"], z["color"], space, [], float(z["seconds"]))
-    alphas = list(train.alpha) if ds.scene_type == "synthetic" else None
-    if alphas is not None and all(float(a.min()) >= 1.0 for a in alphas):
-        alphas = None  # no masks in this dataset (opaque images): no visual hull
-    cameras = [f.camera for f in train.frames]
-    if alphas is not None and config.synthetic_box == "hull":
-        space = hull_box(space, cameras, alphas)
-    # the opacity every ray should reach (field.mask_weight): a synthetic scene's masks; a
-    # photograph is opaque everywhere; a synthetic scene without masks says nothing
-    opacity = alphas
-    if ds.scene_type == "forward":
-        opacity = [np.ones(img.shape[:2], np.float32) for img in train.images]
-    result = train_field(
-        space,
-        cameras,
-        list(train.images),
-        field_config(config, ds.scene_type),
-        alphas=alphas,
-        opacity=opacity,
-        progress=lambda i, n, info: progress("field", i, n, info),
-        checkpointer=Checkpointer(work, "field"),
-    )
-    _save_npz(
-        cache,
-        density=result.density,
-        color=result.color,
-        seconds=result.seconds,
-        lo=np.asarray(space.lo),
-        hi=np.asarray(space.hi),
-    )
-    return result
-
-
-def _stage_pseudo(
-    work: Path,
-    field: FieldResult,
-    ds: SceneDataset,
-    config: TrainConfig,
-    progress: Progress | None = None,
-) -> tuple[list[Camera], list[NDArray[np.float32]]]:
-    """The pseudo views of a forward-facing scene and the field's render of each (cached)."""
-    count = config.forward_pseudo_views if ds.scene_type == "forward" else 0
-    cams = midway_cameras([f.camera for f in ds.split("train").frames], count)
-    if not cams:
-        return [], []
-    cache = work / "pseudo.npz"
-    if cache.exists():
-        with np.load(cache) as z:
-            if z["images"].shape[0] == len(cams):
-                return cams, list(z["images"])
-    # sampled as the field trained (forward scenes: a voxel apart, half the samples of 0.5)
-    bar = None if progress is None else (lambda i, n, info: progress("pseudo views", i, n, info))
-    images = render_views(
-        field, cams, field_config(config, ds.scene_type).step_voxels, progress=bar
-    )
-    _save_npz(cache, images=np.stack(images))
-    return cams, images
-
-
-def _stage_surface(
-    work: Path,
-    field: FieldResult,
-    ds: SceneDataset,
-    config: TrainConfig,
-    pseudo: list[Camera] | None = None,
-) -> TexelMesh:
-    cache = work / "surface.npz"
-    if cache.exists():
-        with np.load(cache) as z:
-            mesh = Mesh(z["vertices"], z["uvs"], z["faces"])
-            return TexelMesh(mesh, int(z["atlas_width"]), int(z["atlas_height"]), int(z["cell"]))
-    train = ds.split("train")
-    cams = [f.camera for f in train.frames]
-    assert train.alpha is not None
-    masks = list(train.alpha) if train.alpha.min() < 1.0 else None
-    level = field.surface_level(surface_opacity(config, field, cams, masks))
-    surface = build_surface(
-        field.log_density(),
-        field.space,
-        level,
-        cams + list(pseudo or []),
-        config.supersample,
-        cell=config.texels_per_triangle,
-    )
-    m = surface.mesh
-    _save_npz(
-        cache,
-        vertices=m.vertices,
-        uvs=m.uvs,
-        faces=m.faces,
-        atlas_width=surface.atlas_width,
-        atlas_height=surface.atlas_height,
-        cell=surface.cell,
-    )
-    return surface
-
-
-SURFACE_ALPHAS = (0.5, 0.35, 0.2, 0.12, 0.07, 0.04)
-
-
-def surface_opacity(
-    config: TrainConfig,
-    field: FieldResult,
-    cameras: list[Any],
-    masks: list[NDArray[np.float32]] | None,
-) -> float:
-    """The per-voxel opacity the mesh is extracted at: a binarized field's threshold (it
-    was trained with hard surfaces there), else ``config.surface_alpha`` when set, else the
-    one the training views choose (``choose_surface_alpha``)."""
-    if config.field.binary_steps > 0:
-        return config.field.binary_alpha
-    if config.surface_alpha is not None:
-        return config.surface_alpha
-    return choose_surface_alpha(field, cameras, masks)
-
-
-FULL_COVERAGE = 0.98
-
-
-def choose_surface_alpha(
-    field: FieldResult,
-    cameras: list[Any],
-    alphas: list[NDArray[np.float32]] | None,
-    n_views: int = 8,
-) -> float:
-    """The iso level (as a per-voxel opacity) of the mesh, chosen on training views.
-
-    A soft, under-trained density has no single right level, so the training images decide
-    among a few: with masks (synthetic scenes), the level whose mesh silhouettes best match
-    them (IoU); without (photographs, where the scene fills every pixel), the highest level
-    whose mesh still covers ``FULL_COVERAGE`` of the pixels (the most opaque surface that
-    leaves no holes), else the one covering the most.
-    """
-    from nerfhub.offline.render.raster import rasterize
-    from nerfhub.offline.train.surface import extract_surface
-
-    picks = np.linspace(0, len(cameras) - 1, min(n_views, len(cameras))).round().astype(int)
-    best, best_iou = SURFACE_ALPHAS[0], -1.0
-    grid = field.log_density()
-    for a in SURFACE_ALPHAS:
-        try:
-            verts, faces = extract_surface(grid, field.space, field.surface_level(a))
-        except InputError:
-            continue
-        mesh = Mesh(verts, np.full((len(verts), 2), 0.5, np.float32), faces)
-        inter = union = 0
-        for k in picks:
-            hit = rasterize(mesh, cameras[k], np.ones((1, 1), bool)).texel >= 0
-            mask = alphas[k] > 0.5 if alphas is not None else np.ones_like(hit)
-            inter += int((hit & mask).sum())
-            union += int((hit | mask).sum())
-        iou = inter / max(union, 1)
-        if alphas is None and iou >= FULL_COVERAGE:
-            return a  # SURFACE_ALPHAS run from the most opaque level down
-        if iou > best_iou:
-            best, best_iou = a, iou
-    return best
-
-
-def initial_logits(surface: TexelMesh, field: FieldResult) -> NDArray[np.float32]:
-    """Texel logits seeded from the field's colour at each triangle (features 0-2), 0.5
-    elsewhere; unused texels stay at 0.5. The colour is interpolated as the field trained
-    it: its logits, then the sigmoid (``FieldResult.color_logits``)."""
-    from scipy.ndimage import map_coordinates
-
-    centroids = face_centroids(surface.mesh)
-    unit = field.space.to_unit(field.space.to_space(centroids)).clip(0.0, 1.0)
-    coords = (unit * (field.resolution - 1)).T
-    logits = np.zeros((surface.n_texels, 8), np.float64)  # sigmoid(0) = 0.5
-    texels = surface.texels_of_faces()
-    colour = field.color_logits()
-    for c in range(3):
-        at = map_coordinates(colour[..., c], coords, order=1, mode="nearest")
-        logits[texels.reshape(-1), c] = np.repeat(at, texels.shape[1])
-    bound = math.log(0.98 / 0.02)  # features kept in [0.02, 0.98], off the sigmoid's flats
-    return logits.clip(-bound, bound).astype(np.float32)
 
 
 def evaluate(
@@ -369,7 +107,7 @@ def train_scene(
     config: TrainConfig,
     *,
     restart: bool = False,
-    progress: Progress | None = None,
+    progress: StageProgress | None = None,
     log: Callable[[str], None] = print,
     jobs: Jobs | None = None,
 ) -> dict[str, Any]:
@@ -416,13 +154,13 @@ def train_scene(
     )
 
     t = time.perf_counter()
-    field = _stage_field(work, space, ds, config, progress)
+    field = stage_field(work, space, ds, config, progress)
     timings["field_s"] = time.perf_counter() - t
     t = time.perf_counter()
-    pseudo_cams, pseudo_images = _stage_pseudo(work, field, ds, config, progress)
+    pseudo_cams, pseudo_images = stage_pseudo(work, field, ds, config, progress)
     timings["pseudo_s"] = time.perf_counter() - t
     t = time.perf_counter()
-    surface = _stage_surface(work, field, ds, config, pseudo_cams)
+    surface = stage_surface(work, field, ds, config, pseudo_cams)
     timings["surface_s"] = time.perf_counter() - t
     log(
         f"surface: {surface.mesh.n_faces} triangles, atlas {surface.atlas_width}x"
@@ -483,7 +221,7 @@ def train_scene(
             "alpha": used.reshape(-1),
         }
         base_inputs = (pixels, surface.n_texels, init, neighbours)
-        tuned, base = _parallel_jobs(
+        tuned, base = parallel_jobs(
             jobs, work, config, base_cfg, smf_inputs, base_inputs, progress, timings
         )
     meta = {
@@ -559,77 +297,6 @@ def train_scene(
     timings["eval_s"] = time.perf_counter() - t
     atomic_write_text(report_path, json.dumps(report, indent=1))
     return report
-
-
-def baseline_job(
-    inputs: tuple[Any, ...], config: TexelTrainConfig, work_dir: str, topic: str | None = None
-) -> TexelTrainResult:
-    """The baseline's training as a Dask task (its own checkpoint in ``work_dir``)."""
-    pixels, n_texels, init, neighbours = inputs
-    return train_texels(
-        pixels,
-        n_texels,
-        init,
-        config,
-        progress=lambda i, n, info: report(topic, ("baseline", i, n, info)),
-        neighbours=neighbours,
-        checkpointer=Checkpointer(work_dir, "baseline"),
-    )
-
-
-def _parallel_jobs(
-    jobs: Jobs,
-    work: Path,
-    config: TrainConfig,
-    base_cfg: TexelTrainConfig,
-    smf_inputs: dict[str, Any],
-    base_inputs: tuple[Any, ...],
-    progress: Progress,
-    timings: dict[str, float],
-) -> tuple[dict[tuple[int, int], MLPWeights], TexelTrainResult | None]:
-    """The baseline and every SMF ``(width, bits)`` job at once on ``jobs`` (paper §3.1.2:
-    each job fine-tunes its own copy of the master, so none waits for another)."""
-
-    t = time.perf_counter()
-    futures: dict[Any, tuple[Any, ...]] = {}
-    if config.baseline:  # the longest job first
-        shared_base = jobs.share(base_inputs)
-        futures[jobs.submit(baseline_job, shared_base, base_cfg, str(work), key="baseline")] = (
-            "baseline",
-        )
-    shared = jobs.share(smf_inputs)
-    smf = smf_jobs(smf_inputs["widths"], config.smf)
-    for w, d in smf:
-        fut = jobs.submit(smf_job, shared, w, d, config.smf, str(work), key=f"smf-w{w}-d{d}")
-        futures[fut] = ("smf", w, d)
-    smf_done: dict[tuple[int, int], int] = {}
-    smf_total = config.smf.steps * len(smf)
-
-    def on_event(ev: tuple[Any, ...]) -> None:
-        if ev[0] == "smf":
-            smf_done[(ev[1], ev[2])] = ev[3]
-            progress("smf", sum(smf_done.values()), smf_total, ev[5])
-        else:
-            progress("baseline", ev[1], ev[2], ev[3])
-
-    tuned: dict[tuple[int, int], MLPWeights] = {}
-    base: TexelTrainResult | None = None
-    for tag, value in jobs.gather(futures, on_event):
-        if tag[0] == "baseline":
-            base = value
-            timings["baseline_s"] = time.perf_counter() - t
-        else:
-            tuned[(tag[1], tag[2])] = weights_from_dict(value)
-    timings["smf_s"] = time.perf_counter() - t  # wall clock of the parallel block
-    return {k: tuned[k] for k in smf}, base
-
-
-def _save_npz(path: Path, **arrays: Any) -> None:
-    import io
-
-    buf = io.BytesIO()
-    np.savez(buf, allow_pickle=False, **{k: np.asarray(v) for k, v in arrays.items()})
-    atomic_write_bytes(path, buf.getvalue())
 
 
 def format_report(report: dict[str, Any]) -> str:

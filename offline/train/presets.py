@@ -23,7 +23,7 @@ from typing import Any, Literal
 from nerfhub.errors import InputError
 from nerfhub.offline.train.field import FieldConfig
 from nerfhub.offline.train.smf import SMFConfig
-from nerfhub.offline.train.texels import TexelTrainConfig
+from nerfhub.offline.train.texel_schedule import TexelTrainConfig
 
 #: ``TrainConfig.synthetic_box`` choices
 SyntheticBox = Literal["hull", "bounds"]
@@ -65,12 +65,12 @@ class TrainConfig:
     forward_pseudo_views: int = 0
     #: the field's box for synthetic scenes with masks: ``bounds`` (NeRF-synthetic's nominal
     #: [-1.5, 1.5]³) or ``hull`` (the smallest cube holding the masks' visual hull,
-    #: ``field.hull_box``: the same nodes, finer voxels). With the current surface extraction
+    #: ``hull.hull_box``: the same nodes, finer voxels). With the current surface extraction
     #: ``hull`` bakes no better and costs more triangles and training time
     #: (docs/training.md § Stages), so the presets keep ``bounds``
     synthetic_box: SyntheticBox = "bounds"
     #: iso level of marching cubes, as the opacity of one voxel of material; None: chosen
-    #: on the training views (``train.choose_surface_alpha``: the masks' IoU, or for
+    #: on the training views (``surface_level.choose_surface_alpha``: the masks' IoU, or for
     #: photographs the most opaque level without holes). A binarized field
     #: (``field.binary_steps``) always uses its ``field.binary_alpha``
     surface_alpha: float | None = None

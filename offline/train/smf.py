@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import hashlib
 import json
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from typing import Any
 
@@ -30,18 +30,19 @@ from numpy.typing import NDArray
 from nerfhub.errors import InputError
 from nerfhub.offline.render.pixels import PixelSet, check_texel_range, pixel_psnr, render_pixels
 from nerfhub.offline.runtime.distributed import report
+from nerfhub.offline.runtime.progress import StepProgress
 from nerfhub.offline.scene.atlas import FeatureAtlas, truncate_bits
 from nerfhub.offline.scene.mlp import N_FEATURES, MLPWeights, weights_as_dict, weights_from_dict
-from nerfhub.offline.train.checkpoint import Checkpointer, TrainingDiverged, leaves, restore_like
-from nerfhub.offline.train.texels import (
-    ADAM_B1,
-    ADAM_B2,
-    ADAM_EPS,
-    LossWindow,
-    decayed_lr,
+from nerfhub.offline.train.checkpoint import (
+    Checkpointer,
+    TrainingDiverged,
+    leaves,
+    restore_like,
+    resume,
 )
-
-Progress = Callable[[int, int, dict[str, Any]], None]
+from nerfhub.offline.train.texel_schedule import decayed_lr
+from nerfhub.offline.train.texel_step import ADAM_B1, ADAM_B2, ADAM_EPS
+from nerfhub.offline.train.texels import LossWindow
 
 
 @dataclass(frozen=True)
@@ -165,7 +166,7 @@ def finetune_smf(
     widths: Sequence[int],
     alpha: NDArray[np.bool_],
     config: SMFConfig,
-    progress: Progress | None = None,
+    progress: StepProgress | None = None,
     checkpointer: Checkpointer | None = None,
     only: Sequence[tuple[int, int]] | None = None,
 ) -> dict[tuple[int, int], MLPWeights]:
@@ -216,14 +217,11 @@ def finetune_smf(
 
     done_mlps: dict[str, dict[str, Any]] = {}
     start, current = 0, None
-    saved = checkpointer.load() if checkpointer is not None else None
+    saved = resume(
+        checkpointer, fingerprint, "SMF checkpoint was written for another configuration or model"
+    )
     if saved is not None:
-        start, state, meta = saved
-        if meta.get("fingerprint") != fingerprint:
-            raise InputError(
-                f"{checkpointer.path if checkpointer else ''}: SMF checkpoint was written for "
-                "another configuration or model; clear it to restart"
-            )
+        start, state, _ = saved
         done_mlps = dict(state.get("done", {}))
         current = state.get("current")
 

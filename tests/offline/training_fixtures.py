@@ -7,7 +7,8 @@ from pathlib import Path
 
 import pytest
 
-from nerfhub.offline.data.builtin import BuiltinSceneConfig, write_builtin_scene
+from nerfhub.offline.data.builtin import write_builtin_scene
+from nerfhub.offline.data.builtin_scene import BuiltinSceneConfig
 from nerfhub.offline.train.presets import TrainConfig, preset
 
 SMALL_SCENE = BuiltinSceneConfig(size=40, n_train=10, n_val=1, n_test=8, supersample=2)

@@ -88,7 +88,7 @@ async def settled(client: Any, sha: str) -> None:
     """Until the fill of ``sha`` (if any) has ended."""
     source = source_of(client)
     for _ in range(500):
-        if sha not in source.fills:
+        if sha not in source.fills.running:
             return
         await asyncio.sleep(0.01)
     raise AssertionError(f"the fill of {sha} never ended")
@@ -98,8 +98,8 @@ async def kept(client: Any, sha: str) -> Path:
     """The cache file of ``sha`` once its fill has ended (a streamed response may end first)."""
     source = source_of(client)
     for _ in range(500):
-        if sha in source.verified and sha not in source.fills:
-            return source.verified[sha][0].path
+        if sha in source.cache.verified and sha not in source.fills.running:
+            return source.cache.verified[sha][0].path
         await asyncio.sleep(0.01)
     raise AssertionError(f"{sha} was never kept")
 
@@ -348,8 +348,8 @@ async def test_lru_eviction_keeps_the_cache_under_its_limit(
     assert stats["bytes"] <= MiB
     assert stats["entries"] == 3  # 3 × 300 kB fit in 1 MiB with the index; LRU drops one a time
     source = source_of(client)
-    assert shas[-1] in await asyncio.to_thread(source._sizes)  # the newest is kept
-    assert shas[0] not in await asyncio.to_thread(source._sizes)  # the oldest went first
+    assert shas[-1] in await asyncio.to_thread(source.cache.sizes)  # the newest is kept
+    assert shas[0] not in await asyncio.to_thread(source.cache.sizes)  # the oldest went first
     again = await client.get(f"/assets/{shas[0]}")  # evicted: fetched again, still right
     assert again.status == 200
 
@@ -568,19 +568,19 @@ async def test_edge_handlers_do_not_block_the_event_loop(
     edge: Any, origin: Any, store: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     """Slow the cache's and the hashing's disk work; on the loop it would stall the ticker."""
-    from nerfhub.server import edge as edge_module
+    from nerfhub.server import blobcache, fills
 
     monkeypatch.setattr(diskcache.Cache, "get", slowed(diskcache.Cache.get))
     monkeypatch.setattr(diskcache.Cache, "set", slowed(diskcache.Cache.set))
-    monkeypatch.setattr(edge_module, "read_verified", slowed(edge_module.read_verified))
-    monkeypatch.setattr(edge_module, "_write_chunk", slowed(edge_module._write_chunk))
+    monkeypatch.setattr(blobcache, "read_verified", slowed(blobcache.read_verified))
+    monkeypatch.setattr(fills, "_write_chunk", slowed(fills._write_chunk))
     sha = BlobStore(store).put(os.urandom(100_000))
 
     async def work() -> None:
         first = await asyncio.gather(edge.get(f"/assets/{sha}"), edge.get("/scenes/demo"))
         await first[0].read()
         await kept(edge, sha)
-        source_of(edge).verified.clear()  # the next hit re-hashes the cache file
+        source_of(edge).cache.verified.clear()  # the next hit re-hashes the cache file
         await (await edge.get(f"/assets/{sha}")).read()
         await edge.get("/admin/cache", headers=AUTH)
 

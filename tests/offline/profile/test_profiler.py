@@ -19,8 +19,9 @@ from nerfhub.cli import main
 from nerfhub.errors import InputError
 from nerfhub.offline.encode.encoders import decode_geometry, decode_mlp, decode_png, texture_key
 from nerfhub.offline.profile.memo import Memo, VariantCosts
+from nerfhub.offline.profile.parallel import one_blas_thread
 from nerfhub.offline.profile.pareto import dominated_pairs
-from nerfhub.offline.profile.profiler import ProfileConfig, one_blas_thread, profile_scene
+from nerfhub.offline.profile.profiler import ProfileConfig, profile_scene
 from nerfhub.offline.profile.quality import QualityEvaluator, reference_images, sample_views
 from nerfhub.offline.profile.search import (
     KNOB_ORDER,
@@ -206,40 +207,6 @@ def test_cli_profile_of_an_unknown_scene_exits_2(
 def test_cli_rejects_a_bad_scene_name(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["profile", "--store", str(tmp_path), "--name", "../up"]) == 2
     assert "name" in capsys.readouterr().err
-
-
-def test_profiling_computes_on_one_blas_thread_and_gives_the_rest_back() -> None:
-    from threadpoolctl import threadpool_info
-
-    def blas_threads() -> set[int]:
-        return {i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"}
-
-    before = blas_threads()
-    assert before  # numpy's OpenBLAS is there to limit
-    with one_blas_thread():
-        assert blas_threads() == {1}
-    assert blas_threads() == before
-
-
-@pytest.mark.parametrize("warm_start", [True, False], ids=["chained", "independent"])
-def test_parallel_width_workers_give_the_in_process_result(
-    store: Path, tmp_path: Path, warm_start: bool
-) -> None:
-    work = scene_work(store, "small") / "train"
-    search = replace(SMALL.search, max_generations=2, pop_size=20, seed=3, warm_start=warm_start)
-    cfg = replace(SMALL, search=search)
-    one = profile_scene(work / "model", work / "baseline", tmp_path / "a", cfg, log=lambda _: None)
-    two = profile_scene(
-        work / "model",
-        work / "baseline",
-        tmp_path / "b",
-        replace(cfg, workers=2),
-        log=lambda _: None,
-    )
-    for w in one.widths:
-        assert [p.to_json() for p in one.widths[w].evaluated] == [
-            p.to_json() for p in two.widths[w].evaluated
-        ]
 
 
 def _scored_costs(model: Representation, memo: Path) -> tuple[VariantCosts, QualityEvaluator]:

@@ -128,7 +128,7 @@ def test_smf_only_runs_the_named_jobs() -> None:
 def test_profiling_uses_processes_only_where_cores_are_left_over(
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:
-    from nerfhub.offline.profile import profiler as profile
+    from nerfhub.offline.profile import parallel as profile
 
     assert profile.auto_workers(4, cpus=1) == 1
     assert profile.auto_workers(4, cpus=2) == 1  # the threads already fill both cores

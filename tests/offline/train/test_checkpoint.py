@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from nerfhub.errors import InputError
-from nerfhub.offline.train.checkpoint import Checkpointer
+from nerfhub.offline.train.checkpoint import Checkpointer, resume
 
 
 def test_nested_state_round_trips_exactly(tmp_path: Path) -> None:
@@ -47,3 +47,17 @@ def test_a_corrupt_checkpoint_names_the_file(tmp_path: Path) -> None:
     ck.path.write_bytes(b"not a checkpoint")
     with pytest.raises(InputError, match=r"s\.ckpt\.npz"):
         ck.load()
+
+
+def test_resume_returns_a_save_of_the_same_fingerprint_and_refuses_another(
+    tmp_path: Path,
+) -> None:
+    ck = Checkpointer(tmp_path, "stage")
+    assert resume(None, "abc", "unused") is None
+    assert resume(ck, "abc", "unused") is None
+    ck.save(3, {"x": np.zeros(2)}, {"fingerprint": "abc"})
+    step, state, meta = resume(ck, "abc", "unused")  # type: ignore[misc]
+    np.testing.assert_array_equal(state["x"], np.zeros(2))
+    assert (step, meta["fingerprint"]) == (3, "abc")
+    with pytest.raises(InputError, match=r"stage\.ckpt\.npz: written for other data; clear it"):
+        resume(ck, "def", "written for other data")

@@ -25,7 +25,7 @@ def test_default_preset_uses_the_issue_resolutions() -> None:
 
 
 def test_forward_scenes_sample_their_field_a_voxel_apart() -> None:
-    from nerfhub.offline.train.pipeline import field_config, stage_fingerprints
+    from nerfhub.offline.train.stages import field_config, stage_fingerprints
 
     cfg = preset("default")
     assert field_config(cfg, "forward").step_voxels == 1.0
@@ -44,7 +44,7 @@ def test_forward_scenes_sample_their_field_a_voxel_apart() -> None:
 
 
 def test_forward_scenes_train_a_shorter_fine_phase() -> None:
-    from nerfhub.offline.train.pipeline import field_config, stage_fingerprints
+    from nerfhub.offline.train.stages import field_config, stage_fingerprints
 
     cfg = preset("default")
     assert field_config(cfg, "forward").fine_steps == 600
@@ -59,7 +59,7 @@ def test_forward_scenes_train_a_shorter_fine_phase() -> None:
 
 
 def test_synthetic_fields_train_without_tv_and_forward_ones_keep_it() -> None:
-    from nerfhub.offline.train.pipeline import field_config, stage_fingerprints
+    from nerfhub.offline.train.stages import field_config, stage_fingerprints
 
     cfg = preset("default")
     assert field_config(cfg, "synthetic").tv_weight == 0.0
@@ -77,7 +77,7 @@ def test_synthetic_fields_train_without_tv_and_forward_ones_keep_it() -> None:
 
 
 def test_every_preset_trains_the_opacity_synthetic_scenes_harder() -> None:
-    from nerfhub.offline.train.pipeline import field_config, stage_fingerprints
+    from nerfhub.offline.train.stages import field_config, stage_fingerprints
 
     for name in ("tiny", "default", "paper"):
         cfg = preset(name)
@@ -130,7 +130,7 @@ def test_unknown_preset() -> None:
 
 
 def test_forward_scenes_get_pseudo_views_between_their_photographs() -> None:
-    from nerfhub.offline.train.pipeline import stage_fingerprints
+    from nerfhub.offline.train.stages import stage_fingerprints
 
     cfg = preset("default")
     assert cfg.forward_pseudo_views == 32

@@ -55,7 +55,7 @@ def test_a_forward_scenes_pseudo_views_are_rendered_once_and_cached(
     from dataclasses import replace
 
     from nerfhub.offline.data.load import load_dataset
-    from nerfhub.offline.train import pipeline as train
+    from nerfhub.offline.train import stages
     from nerfhub.offline.train.field import FieldResult
     from nerfhub.offline.train.presets import preset
     from nerfhub.offline.train.space import space_for
@@ -69,7 +69,7 @@ def test_a_forward_scenes_pseudo_views_are_rendered_once_and_cached(
     color = np.full((res, res, res, 3), (0.2, 0.6, 0.4), np.float32)
     field = FieldResult(density, color, space)
     config = replace(preset("tiny"), forward_pseudo_views=3)
-    cams, images = train._stage_pseudo(tmp_path, field, ds, config)
+    cams, images = stages.stage_pseudo(tmp_path, field, ds, config)
     assert len(cams) == len(images) == 3
     assert images[0].shape == (c.height, c.width, 3)
     np.testing.assert_allclose(images[0][c.height // 2, c.width // 2], (0.2, 0.6, 0.4), atol=0.02)
@@ -78,9 +78,9 @@ def test_a_forward_scenes_pseudo_views_are_rendered_once_and_cached(
     def no_render(*args: Any, **kwargs: Any) -> None:
         raise AssertionError("rendered again")
 
-    monkeypatch.setattr(train, "render_views", no_render)
-    again, cached = train._stage_pseudo(tmp_path, field, ds, config)
+    monkeypatch.setattr(stages, "render_field_views", no_render)
+    again, cached = stages.stage_pseudo(tmp_path, field, ds, config)
     assert len(again) == 3
     np.testing.assert_array_equal(cached[1], images[1])
     off = replace(config, forward_pseudo_views=0)
-    assert train._stage_pseudo(tmp_path, field, ds, off) == ([], [])
+    assert stages.stage_pseudo(tmp_path, field, ds, off) == ([], [])

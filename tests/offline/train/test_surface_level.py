@@ -10,8 +10,8 @@ import pytest
 from nerfhub.errors import InputError
 from nerfhub.offline.data.camera import Camera, look_at
 from nerfhub.offline.train.field import FieldResult
-from nerfhub.offline.train.pipeline import SURFACE_ALPHAS, choose_surface_alpha
 from nerfhub.offline.train.space import SceneSpace
+from nerfhub.offline.train.surface_level import SURFACE_ALPHAS, choose_surface_alpha
 
 
 def slab(peak_per_voxel: float, res: int = 24) -> FieldResult:
@@ -41,8 +41,8 @@ def test_without_masks_the_most_opaque_hole_free_level_wins() -> None:
 def test_a_set_surface_opacity_overrides_the_choice_and_a_binarized_field_keeps_its_own() -> None:
     from dataclasses import replace
 
-    from nerfhub.offline.train.pipeline import surface_opacity
     from nerfhub.offline.train.presets import parse_override, preset
+    from nerfhub.offline.train.surface_level import surface_opacity
 
     cfg = preset("tiny")
     assert cfg.surface_alpha is None

@@ -11,24 +11,10 @@ import pytest
 
 from nerfhub.errors import InputError
 from nerfhub.offline.render.pixels import PixelSet, pixel_psnr, render_pixels
-from nerfhub.offline.render.shading import gather_block_features, shade_pixels
-from nerfhub.offline.scene.atlas import FeatureAtlas
 from nerfhub.offline.scene.mlp import MLPWeights, reorder_hidden, weights_as_dict
-from nerfhub.offline.train.checkpoint import Checkpointer
-from nerfhub.offline.train.texels import (
-    TexelTrainConfig,
-    TexelTrainResult,
-    TrainingDiverged,
-    batch_loss,
-    hidden_permutations,
-    neighbour_table,
-    permute_hidden,
-    quantize_ste,
-    sample_step,
-    smoothness,
-    smoothness_grad,
-    train_texels,
-)
+from nerfhub.offline.train.checkpoint import Checkpointer, TrainingDiverged
+from nerfhub.offline.train.texel_schedule import TexelTrainConfig, sample_step
+from nerfhub.offline.train.texels import TexelTrainResult, train_texels
 from tests.offline.render.test_pixels import ToyScene, toy_scene
 
 BATCH = 256
@@ -54,29 +40,6 @@ def trained(scene: ToyScene, pixels: PixelSet) -> TexelTrainResult:
 
 def _psnr(pixels: PixelSet, features: np.ndarray, mlp: MLPWeights) -> float:
     return pixel_psnr(render_pixels(pixels, features, mlp), pixels.target)
-
-
-def test_schedule_adds_widths_from_wide_to_narrow() -> None:
-    phases = CONFIG.phases()
-    assert [p.name for p in phases] == ["widest", "join-48", "join-32", "join-16", "quantized"]
-    assert [p.widths for p in phases] == [
-        (64,),
-        (64, 48),
-        (64, 48, 32),
-        (64, 48, 32, 16),
-        (64, 48, 32, 16),
-    ]
-    assert [p.quantized for p in phases] == [False] * 4 + [True]
-    assert [(p.start, p.stop) for p in phases] == [
-        (0, 200),
-        (200, 300),
-        (300, 400),
-        (400, 500),
-        (500, 600),
-    ]
-    assert CONFIG.total_steps == 600
-    base = dataclasses.replace(CONFIG, progressive=False)
-    assert [(p.name, p.widths) for p in base.phases()] == [("single", (16,)), ("quantized", (16,))]
 
 
 def test_training_lowers_the_loss_and_reaches_the_known_target(
@@ -120,35 +83,6 @@ def test_baseline_trains_only_the_narrowest_width(scene: ToyScene, pixels: Pixel
     assert _psnr(pixels, result.features, result.master) > 30.0
 
 
-def test_neighbour_table_lists_every_pair_from_both_ends() -> None:
-    pairs = np.array([[0, 1], [1, 2], [2, 0], [3, 1]])
-    table = neighbour_table(pairs, 5)
-    assert table.shape == (5, 3)  # texel 1 has three neighbours
-    for t in range(5):
-        want = sorted([b for a, b in pairs if a == t] + [a for a, b in pairs if b == t])
-        row = table[t].tolist()
-        assert sorted(x for x in row if x != t) == want
-        assert row.count(t) == 3 - len(want)  # padded with itself: a zero difference
-
-
-def test_smoothness_gradient_is_autodiffs_with_gathers_only() -> None:
-    import jax
-    import jax.numpy as jnp
-
-    rng = np.random.default_rng(3)
-    pairs = rng.integers(0, 40, (90, 2))
-    pairs = pairs[pairs[:, 0] != pairs[:, 1]]
-    logits = rng.standard_normal((40, 8)).astype(np.float32)
-    want = jax.grad(smoothness)(jnp.asarray(logits), jnp.asarray(pairs))
-    got = smoothness_grad(
-        jax.nn.sigmoid(jnp.asarray(logits)),
-        jnp.asarray(neighbour_table(pairs, 40)),
-        np.float32(len(pairs)),
-    )
-    scale = float(np.abs(np.asarray(want)).max())
-    np.testing.assert_allclose(np.asarray(got), np.asarray(want), rtol=1e-4, atol=1e-5 * scale)
-
-
 def test_the_smoothness_prior_pulls_neighbours_together(scene: ToyScene, pixels: PixelSet) -> None:
     # the toy atlas is random, so its neighbours differ; the prior trades fit for smoothness
     side = int(np.sqrt(scene.n_texels))
@@ -169,28 +103,6 @@ def test_the_smoothness_prior_pulls_neighbours_together(scene: ToyScene, pixels:
         return float(np.mean((f[pairs[:, 0]] - f[pairs[:, 1]]) ** 2))
 
     assert roughness(30.0) < 0.5 * roughness(0.0)
-
-
-def test_width_sampling_is_uniform_over_the_active_set() -> None:
-    picks = [sample_step(0, s, 100, 4, 4)[0] for s in range(4000)]
-    counts = np.bincount(picks, minlength=4)
-    assert np.all(np.abs(counts - 1000) < 120), counts
-    a, b = sample_step(3, 17, 1000, 8, 2), sample_step(3, 17, 1000, 8, 2)
-    assert a[0] == b[0]
-    np.testing.assert_array_equal(a[1], b[1])
-
-
-def test_inverse_width_sampling_favours_the_narrow_widths() -> None:
-    from nerfhub.offline.train.texels import width_weights
-
-    widths = (64, 48, 32, 16)
-    p = width_weights(widths, "inverse")
-    assert p is not None
-    picks = [sample_step(0, s, 100, 4, 4, p)[0] for s in range(4000)]
-    counts = np.bincount(picks, minlength=4) / 4000
-    np.testing.assert_allclose(counts, p, atol=0.03)
-    assert counts[3] > counts[0]
-    assert width_weights(widths, "uniform") is None
 
 
 class _CrashError(Exception):
@@ -300,41 +212,6 @@ def test_absurd_learning_rate_diverges_with_a_typed_error(
         train_texels(pixels, scene.n_texels, None, config)
 
 
-def test_batch_loss_is_the_reference_shading(scene: ToyScene, pixels: PixelSet) -> None:
-    import jax.numpy as jnp
-
-    rng = np.random.default_rng(1)
-    logits = rng.standard_normal((scene.n_texels, 8)).astype(np.float32)
-    mlp = MLPWeights.random(64, seed=2)
-    sub = pixels.subset(np.arange(0, pixels.n_pixels, 7))
-    table = 1.0 / (1.0 + np.exp(-logits))
-    for width in (16, 64):
-        feats, cov = gather_block_features(np, table, sub.texel_blocks)
-        rgb = shade_pixels(np, feats, sub.directions, cov, mlp.sliced(width))
-        expected = np.mean((rgb - sub.target) ** 2)
-        params = {"logits": jnp.asarray(logits), "mlp": weights_as_dict(mlp)}
-        got = batch_loss(params, sub.texel_blocks, sub.directions, sub.target, 0.0, width)
-        assert float(got) == pytest.approx(float(expected), rel=1e-5)
-
-
-def test_straight_through_quantization_matches_the_atlas_bytes() -> None:
-    rng = np.random.default_rng(4)
-    f = rng.random((50, 8)).astype(np.float32)
-    f[:5, 0] = 0.0  # feature 0 of an opaque texel never quantizes to 0
-    atlas = FeatureAtlas.from_float(f[None], np.ones((1, 50), bool))
-    q = np.asarray(quantize_ste(f, 1.0))
-    np.testing.assert_allclose(q, atlas.as_float()[0], atol=1e-7)
-    np.testing.assert_array_equal(np.asarray(quantize_ste(f, 0.0)), f)
-
-
-def test_reorder_permutation_is_mlp_reorder_hidden() -> None:
-    mlp = MLPWeights.random(64, seed=9)
-    p1, p2 = hidden_permutations(mlp)
-    ours = permute_hidden(weights_as_dict(mlp), p1, p2)
-    for k, v in weights_as_dict(reorder_hidden(mlp)).items():
-        np.testing.assert_array_equal(ours[k], v)
-
-
 def test_zero_steps_gives_the_initial_state_in_importance_order(
     scene: ToyScene, pixels: PixelSet
 ) -> None:
@@ -352,12 +229,6 @@ def test_zero_steps_gives_the_initial_state_in_importance_order(
 
 
 def test_bad_inputs_raise_typed_errors(scene: ToyScene, pixels: PixelSet) -> None:
-    with pytest.raises(InputError, match="batch"):
-        TexelTrainConfig(batch=0)
-    with pytest.raises(InputError, match="lr_mlp"):
-        TexelTrainConfig(lr_mlp=float("nan"))
-    with pytest.raises(InputError, match="widths"):
-        TexelTrainConfig(widths=())
     with pytest.raises(InputError, match="init_logits"):
         train_texels(pixels, scene.n_texels, np.zeros((3, 8)), CONFIG)
     with pytest.raises(InputError, match="atlas has"):
