@@ -63,7 +63,7 @@ def shared_small_training(tmp_path_factory: pytest.TempPathFactory) -> tuple[Pat
     """``(data, train_dir)``: the small scene trained with ``small_config()`` once per test
     session, shared by the pytest-xdist workers (the first to ask trains it under a file
     lock, the others wait and reuse it). Four modules use exactly this, the reference
-    build of tests/cli/test_build_faults.py among them (a training is ~15-80 s, the most
+    build of tests/cli/commands/test_build.py among them (a training is ~15-80 s, the most
     under contention); copy ``train_dir`` before writing into it."""
     import fcntl
     import os
