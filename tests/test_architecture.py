@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import ast
 import graphlib
+import tomllib
 from collections import defaultdict
 from pathlib import Path
 
@@ -148,6 +149,14 @@ def test_no_import_cycle_between_modules() -> None:
         tuple(graphlib.TopologicalSorter(graph).static_order())
     except graphlib.CycleError as cycle:
         pytest.fail(f"import cycle: {' -> '.join(cycle.args[1])}")
+
+
+def test_every_package_is_installed() -> None:
+    """A wheel holds exactly the packages pyproject.toml lists: each folder must be there."""
+    setuptools = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]
+    assert setuptools["package-dir"] == {name: folder for folder, name in FOLDERS.items()}
+    packages = {m for m, path in _sources().items() if path.name == "__init__.py"}
+    assert packages == set(setuptools["packages"])
 
 
 def test_the_checker_sees_function_level_imports(tmp_path: Path) -> None:
