@@ -307,9 +307,7 @@ async def handle_asset(request: web.Request) -> web.StreamResponse:
         try:
             return await serve_blob(request, blob, metrics, memo)
         except FileNotFoundError:  # evicted (edge) or swept (origin) since the lookup
-            forget = getattr(source, "forget", None)
-            if callable(forget):
-                forget(blob.sha256)
+            source.forget(blob.sha256)
             if attempt == 2:
                 raise
     raise AssertionError("unreachable")

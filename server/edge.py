@@ -110,6 +110,12 @@ class EdgeSource:
         """The blob, complete and verified: from the cache, or after its fill."""
         return await self.fills.blob(sha256)
 
+    def forget(self, sha256: str) -> None:
+        """The cache file of ``sha256`` went away between the lookup and the read (an LRU
+        eviction): drop what was verified of it, so the next lookup fills it again."""
+        self.counts["evicted_on_read"] += 1
+        self.cache.verified.pop(sha256, None)
+
     async def fill(self, sha256: str) -> Fill | None:
         """None when ``sha256`` is cached; else its running fill (:meth:`Fills.fill`)."""
         return await self.fills.fill(sha256)

@@ -179,6 +179,9 @@ class Source(Protocol):
 
     async def blob(self, sha256: str) -> BlobFile: ...
 
+    def forget(self, sha256: str) -> None:
+        """Drop what is known of a blob whose file went away between lookup and read."""
+
     async def lut(self, device_class: str | None) -> Mapping[str, Mapping[int, float]] | None: ...
 
     async def add_report(self, report: LUTReport, client: str | None = None) -> LUTUpdate: ...

@@ -23,6 +23,7 @@ from nerfhub.cache.catalog import Catalogs
 from nerfhub.cache.lut import LUTStore
 from nerfhub.cache.schema import catalog_blobs
 from nerfhub.cache.store import BlobStore
+from nerfhub.server import assets
 from nerfhub.server.app import create_app
 from nerfhub.server.edge import EdgeSource
 from nerfhub.server.settings import Settings
@@ -276,6 +277,31 @@ async def test_json_blobs_fill_as_identity_and_go_out_gzipd(
             assert await r.read() == body
             assert r.headers["ETag"] == coded.headers["ETag"]
             assert r.headers["Repr-Digest"] == coded.headers["Repr-Digest"]
+
+
+async def test_a_cache_file_evicted_between_lookup_and_read_is_served_again(
+    edge: Any, origin: Any, store: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    data = os.urandom(200_000)
+    sha = BlobStore(store).put(data)
+    assert await (await edge.get(f"/assets/{sha}")).read() == data
+    await kept(edge, sha)
+    real = assets.serve_blob
+    calls = []
+
+    async def evicted_once(*args: Any, **kwargs: Any) -> web.StreamResponse:
+        calls.append(1)
+        if len(calls) == 1:
+            raise FileNotFoundError("evicted by the LRU since the lookup")
+        return await real(*args, **kwargs)
+
+    monkeypatch.setattr(assets, "serve_blob", evicted_once)
+    resp = await edge.get(f"/assets/{sha}")
+    assert resp.status == 200
+    assert await resp.read() == data
+    assert len(calls) == 2
+    stats = await (await edge.get("/admin/cache", headers=AUTH)).json()
+    assert stats["evicted_on_read"] == 1
 
 
 async def test_tampered_cached_blob_is_detected_and_refetched(
