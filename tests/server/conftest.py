@@ -1,14 +1,17 @@
-"""A published store and an origin app for the server tests (real blobs, real catalog)."""
+"""A published store and an origin app for the server tests (real blobs, real catalog), and
+the origin and edge servers of the edge tests."""
 
 from __future__ import annotations
 
 import asyncio
+import dataclasses
 import time
 from collections.abc import Awaitable
 from pathlib import Path
 from typing import Any
 
 import pytest
+from aiohttp import web
 
 from nerfhub.cache.catalog import Catalogs
 from nerfhub.cache.store import BlobStore
@@ -71,3 +74,49 @@ async def longest_stall(work: Awaitable[Any]) -> float:
         stop.set()
         await task
     return max(gaps)
+
+
+# -- the edge tests' servers -----------------------------------------------------------
+MiB = 1 << 20
+
+Served = list[tuple[str, int]]
+
+
+def edge_settings(origin_url: str, cache_dir: Path, **kw: Any) -> Settings:
+    return Settings(
+        origin=origin_url.rstrip("/"),
+        cache_dir=cache_dir,
+        cache_size=kw.pop("cache_size", 64 * MiB),
+        admin_token=TOKEN,
+        client_dir=cache_dir / "no-client",
+        catalog_ttl_s=kw.pop("catalog_ttl_s", 0.0),
+        **kw,
+    )
+
+
+@pytest.fixture
+async def origin(aiohttp_server: Any, settings: Settings) -> Any:
+    """The origin server; ``origin.seen`` lists (path, status) of every request it answered."""
+    app = create_app(dataclasses.replace(settings, catalog_ttl_s=0.0))
+    seen: Served = []
+
+    @web.middleware
+    async def record(request: web.Request, handler: Any) -> web.StreamResponse:
+        resp: web.StreamResponse = await handler(request)
+        seen.append((request.path, resp.status))
+        return resp
+
+    app.middlewares.insert(0, record)
+    server = await aiohttp_server(app)
+    server.seen = seen
+    return server
+
+
+@pytest.fixture
+def edge_dir(tmp_path: Path) -> Path:
+    return tmp_path / "edge"
+
+
+@pytest.fixture
+async def edge(aiohttp_client: Any, origin: Any, edge_dir: Path) -> Any:
+    return await aiohttp_client(create_app(edge_settings(str(origin.make_url("")), edge_dir)))
