@@ -204,9 +204,11 @@ class Fills:
                 self.counts["origin_errors"] += 1
                 log.warning("fill of %s failed: %s", fill.sha256, exc)
         finally:
+            # out of ``running`` before the first await: a waiter woken meanwhile sees the
+            # result, and its client's next request must start a new fill, not join this one
+            del self.running[fill.sha256]
             if fh is not None:
                 await loop.run_in_executor(None, fh.close)
-            del self.running[fill.sha256]
             fill.ready.set()
             await fill._notify()
             if fill.readers == 0:
