@@ -23,7 +23,7 @@ import re
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from types import MappingProxyType
-from typing import Literal, NoReturn, TypeAlias, TypedDict, cast
+from typing import Literal, NoReturn, NotRequired, TypeAlias, TypedDict, cast
 
 from nerfhub.cache.knobs import KNOB_EXTRA, KNOB_RANGES, VARIANT_ID, VARIANT_ID_RULE, KnobRecord
 from nerfhub.cache.validate import JSONPathError, JSONRules
@@ -56,6 +56,8 @@ __all__ = [
 
 #: The version this nerfhub writes and the newest it reads.
 CATALOG_SCHEMA = 1
+#: the largest ``scene.patch`` a catalog may name
+MAX_PATCH = 32
 SCENE_TYPES = ("synthetic", "forward")
 #: The blob roles of a variant and the media type each is stored and served with
 #: (docs/formats.md § Variant encoding); every variant has all four. Draco has no
@@ -100,10 +102,13 @@ class Variant(TypedDict):
 
 
 class SceneInfo(TypedDict):
-    """``type`` and ``resolution``; the document may carry further free-form keys."""
+    """``type``, ``resolution`` and optionally ``patch`` (texels along a triangle's side of
+    the atlas's patch layout, 1 when absent); the document may carry further free-form
+    keys."""
 
     type: Literal["synthetic", "forward"]
     resolution: list[int]
+    patch: NotRequired[int]
 
 
 class Reference(TypedDict):
@@ -260,8 +265,12 @@ def _scene(value: object, path: str) -> SceneInfo:
     if len(res) != 2:
         _fail(res_path, f"expected [width, height], got {len(res)} items")
     out: dict[str, JSONValue] = {
-        k: _json(v, _key(path, k)) for k, v in obj.items() if k not in ("type", "resolution")
+        k: _json(v, _key(path, k))
+        for k, v in obj.items()
+        if k not in ("type", "resolution", "patch")
     }
+    if "patch" in obj:  # texels along a triangle's side of the atlas (docs/formats.md)
+        out["patch"] = _int(obj["patch"], _key(path, "patch"), lo=1, hi=MAX_PATCH)
     out["type"] = kind
     out["resolution"] = [_int(v, _at(res_path, i), lo=1) for i, v in enumerate(res)]
     return cast(SceneInfo, out)

@@ -52,6 +52,8 @@ def manifest(cat: SceneCatalog, decision: Choice, ctx: Context) -> dict[str, Any
         "scene": doc["name"],
         "type": doc["scene"]["type"],
         "resolution": doc["scene"]["resolution"],
+        # the atlas's patch layout (docs/formats.md): a qt 0 viewer rebuilds UVs from it
+        "patch": doc["scene"].get("patch", 1),
         "widths": doc["widths"],
         "catalog": {"sha256": cat.sha256, "generation": cat.generation},
         "variant": {

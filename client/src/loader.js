@@ -292,22 +292,41 @@ export function decodeGeometry(buffer) {
 
 /**
  * Implicit texel addressing (docs/formats.md; geometry without texture coordinates, qt 0):
- * the decoded mesh's triangle k samples texel k of the width x height atlas, row
- * floor(k / width) from the top, column k % width. Returns the geometry unshared (three
- * vertices per triangle, in the decoder's triangle order) with those UVs.
+ * the decoded mesh's triangle k takes patch slot k of the width x height atlas, whose
+ * triangles own patches of `patch` texels a side (the manifest's `patch`). Two triangles
+ * share a block of patch rows x (patch + 1) columns, blocks row by row; the even triangle's
+ * corners are (a, a), (a + L, a), (a, a + L) in block texels (x right, y down), with
+ * a = 1/4, L = patch - 3/4 (a = 1/2, L = 0 for one texel per triangle: texel k), the odd
+ * one's reflected through the block centre. Vertex i of a triangle gets corner i, so a
+ * point's texel follows from the triangle's index and its barycentrics. Returns the
+ * geometry unshared (three vertices per triangle, in the decoder's order) with those UVs.
  */
-export function implicitTexels(geometry, width, height) {
+export function implicitTexels(geometry, width, height, patch = 1) {
   const g = geometry.index ? geometry.toNonIndexed() : geometry;
   const n = g.getAttribute('position').count;
   const faces = Math.floor(n / 3);
-  if (faces > width * height) {
-    throw new Error(`The geometry has ${faces} triangles, more than the ${width}×${height} atlas has texels`);
+  const k = patch;
+  if (!Number.isInteger(k) || k < 1) throw new Error(`Invalid texel patch size ${patch}`);
+  const perRow = Math.floor(width / (k + 1));
+  const capacity = 2 * perRow * Math.floor(height / k);
+  if (faces > capacity) {
+    throw new Error(`The geometry has ${faces} triangles, more than the ${width}×${height} atlas holds with ${k}×${k}-texel patches (${capacity})`);
   }
+  const a = k === 1 ? 0.5 : 0.25;
+  const len = k === 1 ? 0 : k - 0.75;
+  const even = [a, a, a + len, a, a, a + len];
   const uv = new Float32Array(n * 2);
-  for (let k = 0; k < faces; k++) {
-    const u = ((k % width) + 0.5) / width;
-    const v = 1 - (Math.floor(k / width) + 0.5) / height;
-    for (let j = 6 * k; j < 6 * k + 6; j += 2) { uv[j] = u; uv[j + 1] = v; }
+  for (let t = 0; t < faces; t++) {
+    const b = t >> 1;
+    const x0 = (b % perRow) * (k + 1);
+    const y0 = Math.floor(b / perRow) * k;
+    const odd = t & 1;
+    for (let i = 0; i < 3; i++) {
+      const x = odd ? k + 1 - even[2 * i] : even[2 * i];
+      const y = odd ? k - even[2 * i + 1] : even[2 * i + 1];
+      uv[6 * t + 2 * i] = (x0 + x) / width;
+      uv[6 * t + 2 * i + 1] = 1 - (y0 + y) / height;
+    }
   }
   g.setAttribute('uv', new BufferAttribute(uv, 2));
   return g;

@@ -243,9 +243,10 @@ async function load({ pinned = null, initial = false } = {}) {
   }
   // every blob is decoded as soon as it has arrived and been verified, while the others
   // still download; what is left after the last one is the decode part of the latency.
-  // Geometry without texture coordinates (qt 0: triangle k samples texel k) gets them as
+  // Geometry without texture coordinates (qt 0: triangle k takes patch slot k) gets them as
   // soon as it is decoded and the atlas size is known from feat0's PNG header (its first
   // bytes), still while the textures download
+  const patch = manifest.patch ?? 1; // texels along a triangle's side (docs/formats.md)
   let atlasFromHeader;
   const atlas = new Promise((resolve) => { atlasFromHeader = resolve; });
   const decode = (role, buffer) => {
@@ -254,7 +255,7 @@ async function load({ pinned = null, initial = false } = {}) {
     return decodeBlob(role, buffer).then(async (g) => {
       if (g.getAttribute('uv')) return { geometry: g, uv: true, implicit: null };
       const size = await atlas;
-      const implicit = size && { ...size, geometry: implicitTexels(g, size.width, size.height) };
+      const implicit = size && { ...size, geometry: implicitTexels(g, size.width, size.height, patch) };
       return { geometry: g, uv: false, implicit };
     });
   };
@@ -283,7 +284,7 @@ async function load({ pinned = null, initial = false } = {}) {
     const pre = decoded.implicit;
     geometry = pre && pre.width === img0.width && pre.height === img0.height
       ? pre.geometry
-      : implicitTexels(geometry, img0.width, img0.height);
+      : implicitTexels(geometry, img0.width, img0.height, patch);
   }
   state.deferred.setVariant({
     geometry,

@@ -12,10 +12,10 @@ A variant is one representation encoded with the knob tuple ``Knobs``
 - ``png_cl`` (0-9): zlib compression level.
 - ``qp`` (6-14), ``qt`` (10-14): Draco quantization bits of positions and of texture
   coordinates: ``2^q − 1`` steps across the largest extent of the attribute. Beyond the
-  paper, ``qt = 0``: no texture coordinates at all, the decoder's k-th triangle samples
-  texel k and the atlas is written in that order (``offline/encode/layout.py``, docs/formats.md
-  "Implicit texel addressing"); the textures then depend on Draco's coder too
-  (``texture_key``).
+  paper, ``qt = 0``: no texture coordinates at all, the decoder's k-th triangle takes patch
+  slot k (texel k with one texel per triangle) and the atlas is written in that order
+  (``offline/encode/layout.py``, docs/formats.md "Implicit texel addressing"); the textures
+  then depend on Draco's coder too (``texture_key``).
 - ``draco_cl`` (0-6): Draco compression level (speed = 10 − level).
 
 What a client decodes depends only on ``(width, bd, qp, qt)`` (``quality_key``): PNG
@@ -50,6 +50,7 @@ from nerfhub.offline.encode.layout import (
     draco_order,
     encode_positions,
     implicit_atlas,
+    implicit_coders,
     implicit_mesh,
     quantized_original,
 )
@@ -182,7 +183,13 @@ def layout_atlas(rep: Representation, layout: int, geometry: bytes | None = None
     published bytes, whose order is checked)."""
     if layout < 0:
         return rep.atlas
-    return implicit_atlas(rep.atlas, rep.mesh, draco_order(rep.mesh, layout, geometry))
+    if layout not in implicit_coders(rep.patch):
+        raise InputError(
+            f"implicit texel addressing (qt 0) of {rep.patch}×{rep.patch}-texel patches needs "
+            "Draco's sequential coder (draco_cl 0): the edgebreaker moves triangles' corners"
+        )
+    order = draco_order(rep.mesh, layout, geometry)
+    return implicit_atlas(rep.atlas, rep.mesh, order, rep.patch)
 
 
 # -- geometry: Draco --------------------------------------------------------------------
@@ -231,10 +238,10 @@ def encode_geometry(mesh: Mesh, qp: int, qt: int, level: int) -> bytes:
         raise InputError(f"Draco could not encode the mesh: {exc}") from exc
 
 
-def decode_geometry(data: bytes, atlas_size: tuple[int, int] | None = None) -> Mesh:
+def decode_geometry(data: bytes, atlas_size: tuple[int, int] | None = None, patch: int = 1) -> Mesh:
     """The mesh a Draco decoder (three's DRACOLoader) sees: positions, uvs, triangles. A
-    geometry without texture coordinates (``qt`` 0) needs the atlas' ``(width, height)``:
-    its triangle k samples texel k."""
+    geometry without texture coordinates (``qt`` 0) needs the atlas' ``(width, height)``
+    and its ``patch``: its triangle k takes patch slot k (``layout.implicit_mesh``)."""
     decoded = draco_mesh(data)
     if decoded.tex_coord is None:
         if atlas_size is None:
@@ -242,7 +249,9 @@ def decode_geometry(data: bytes, atlas_size: tuple[int, int] | None = None) -> M
                 "Draco geometry has no texture coordinates (implicit texel addressing): "
                 "decode it with the atlas size"
             )
-        return implicit_mesh(decoded.points, decoded.faces, int(atlas_size[0]), int(atlas_size[1]))
+        return implicit_mesh(
+            decoded.points, decoded.faces, int(atlas_size[0]), int(atlas_size[1]), patch
+        )
     try:
         return Mesh(
             vertices=np.asarray(decoded.points, dtype=np.float32),

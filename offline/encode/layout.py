@@ -1,23 +1,28 @@
 """Implicit texel addressing: a geometry blob without texture coordinates (``qt = 0``).
 
 Beyond the paper (its Table 1 always ships Draco texture coordinates, ``qt`` 10-14). Our
-representation gives every triangle one texel of the atlas, so a triangle's three vertices
-carry the same UV, unshared: Draco then cannot merge any vertex and codes ~3 positions and
-3 UVs per triangle. Without the UVs, Draco merges the duplicated positions into a connected
-mesh and its edgebreaker coder works as intended, and the geometry shrinks by a large
-factor (docs/results/profiling.md § With implicit texel addressing (QT 0)).
+representation gives every triangle its own patch of the atlas with unshared vertices, so
+Draco cannot merge any vertex and codes 3 positions and 3 UVs per triangle. Without the
+UVs, Draco merges the duplicated positions into a connected mesh and its edgebreaker coder
+works as intended, and the geometry shrinks by a large factor
+(docs/results/profiling.md § With implicit texel addressing (QT 0)).
 
 The rule a decoder follows (docs/formats.md "Implicit texel addressing"): **the k-th
-triangle of the decoded mesh samples texel k** of the atlas, texel k being row
-``k // W``, column ``k % W`` (row 0 at the top, as every atlas). The atlas is therefore
-written in the decoder's triangle order, which this module finds by decoding the geometry
-and matching every decoded triangle to the one it came from (``draco_order``). Draco's
-order depends on its coder, not on the quantization: level 0 (sequential) and levels 1-6
-(edgebreaker) give two orders, the same for every ``qp`` (``tests/offline/encode/test_layout.py``
-checks it; the encoder checks it again against the very bytes it publishes).
+triangle of the decoded mesh takes patch slot k** of the atlas's patch layout
+(``offline/scene/patches.py``; the catalog's ``scene.patch`` gives ``K``): its vertex ``i``
+gets corner ``P_i`` of the half of block ``k // 2`` that slot ``k`` names, so a point's
+texel follows from the triangle's index and its barycentric coordinates. With one texel per
+triangle (``K = 1``) that is texel k, row ``k // W``, column ``k % W``.
 
-Only one-texel-per-triangle atlases (``texels_per_triangle = 1``, every preset) have an
-implicit layout.
+The atlas is therefore written in the decoder's triangle order, which this module finds by
+decoding the geometry and matching every decoded triangle to the one it came from
+(``draco_order``). Draco's order depends on its coder, not on the quantization: level 0
+(sequential) and levels 1-6 (edgebreaker) give two orders, the same for every ``qp``
+(``tests/offline/encode/test_layout.py`` checks it; the encoder checks it again against the
+very bytes it publishes). The sequential coder also keeps each triangle's first vertex; the
+edgebreaker starts a triangle at any of its three, which moves a patch's corners (a
+rotation no square texel grid maps onto itself), so patches of ``K > 1`` have an implicit
+layout only with the sequential coder (``implicit_coders``).
 """
 
 from __future__ import annotations
@@ -33,10 +38,13 @@ from numpy.typing import NDArray
 from nerfhub.errors import InputError
 from nerfhub.offline.scene.atlas import FeatureAtlas
 from nerfhub.offline.scene.mesh import Mesh
+from nerfhub.offline.scene.patches import PatchLayout
 
 #: the matching's candidates per decoded triangle (nearest original centroids)
 _CANDIDATES = 8
 _CHUNK = 16384
+#: how far (in texels) a triangle's UV corner may sit from its slot's to count as that slot
+_UV_TOLERANCE = 0.01
 
 I64 = NDArray[np.int64]
 
@@ -46,39 +54,68 @@ def coder(level: int) -> int:
     return 0 if int(level) == 0 else 1
 
 
-def face_texels(mesh: Mesh, width: int, height: int) -> I64:
-    """(F,) the atlas texel ``row · W + col`` each triangle samples; every triangle must
-    have its three UVs in one texel (one texel per triangle)."""
+def implicit_coders(patch: int) -> tuple[int, ...]:
+    """The Draco coders whose decoded triangles can address patches of ``patch`` texels
+    implicitly: both with one texel per triangle, only the sequential one (which keeps each
+    triangle's first vertex) for larger patches (module docstring)."""
+    return (0, 1) if int(patch) == 1 else (0,)
+
+
+def face_slots(mesh: Mesh, width: int, height: int, patch: int) -> I64:
+    """(F,) the patch slot each triangle of ``mesh`` occupies in a ``width × height`` atlas
+    of ``patch``-texel patches: its UV corners must be that slot's corners, in order.
+
+    Raises:
+        InputError: when some triangle's UVs are not a slot's corners (an atlas that is
+            not a patch layout: implicit texel addressing cannot rebuild it).
+    """
+    layout = PatchLayout(max(mesh.n_faces, 1), patch, width, height)
+    k = int(patch)
     uv = mesh.uvs[mesh.faces].astype(np.float64)  # (F, 3, 2)
-    col = np.clip(np.floor(uv[..., 0] * width), 0, width - 1).astype(np.int64)
-    row = np.clip(np.floor((1.0 - uv[..., 1]) * height), 0, height - 1).astype(np.int64)
-    tex = row * width + col
-    if mesh.n_faces and not (tex == tex[:, :1]).all():
+    xy = np.stack([uv[..., 0] * width, (1.0 - uv[..., 1]) * height], axis=-1)
+    centre = xy.mean(axis=1)
+    bx = np.floor(centre[:, 0] / (k + 1)).astype(np.int64)
+    by = np.floor(centre[:, 1] / k).astype(np.int64)
+    local = centre - np.stack([bx * (k + 1), by * k], axis=1)
+    odd = (local.sum(axis=1) > k + 0.5).astype(np.int64)
+    slot = 2 * (by * layout.blocks_per_row + bx) + odd
+    ok = (bx >= 0) & (bx < layout.blocks_per_row) & (by >= 0) & (slot < layout.capacity)
+    if mesh.n_faces and ok.all():
+        x0, y0 = layout.block_origin(slot)
+        corners = layout.local_corners(slot) + np.stack([x0, y0], axis=1)[:, None, :]
+        ok &= (np.abs(corners - xy) <= _UV_TOLERANCE).all(axis=(1, 2))
+    if mesh.n_faces and not ok.all():
         raise InputError(
-            "implicit texel addressing (qt 0) needs one texel per triangle; this atlas has "
-            "several per triangle (texels_per_triangle = 2): use qt 10-14"
+            f"implicit texel addressing (qt 0) needs the atlas's {k}×{k}-texel patch "
+            f"layout, but {int((~ok).sum())} of {mesh.n_faces} triangles have UVs of "
+            "another layout: use qt 10-14"
         )
-    return tex[:, 0]
+    return slot
 
 
-def implicit_uvs(n_faces: int, width: int, height: int) -> NDArray[np.float32]:
-    """(3F, 2) UVs of an unshared mesh whose triangle k samples texel k."""
-    if n_faces > width * height:
-        raise InputError(f"{n_faces} triangles do not fit a {width}×{height} atlas")
-    row, col = np.divmod(np.arange(n_faces), width)
-    uv = np.stack([(col + 0.5) / width, 1.0 - (row + 0.5) / height], axis=1)
-    return np.repeat(uv, 3, axis=0).astype(np.float32)
+def implicit_uvs(n_faces: int, width: int, height: int, patch: int = 1) -> NDArray[np.float32]:
+    """(3F, 2) UVs of an unshared mesh whose triangle k takes patch slot k."""
+    if n_faces == 0:
+        return np.zeros((0, 2), np.float32)
+    layout = PatchLayout(n_faces, patch, width, height)
+    return layout.corner_uvs().reshape(-1, 2)
 
 
 def implicit_mesh(
-    points: NDArray[np.floating], faces: NDArray[np.integer], width: int, height: int
+    points: NDArray[np.floating],
+    faces: NDArray[np.integer],
+    width: int,
+    height: int,
+    patch: int = 1,
 ) -> Mesh:
     """A decoder's view of a ``qt 0`` geometry: triangle k of (points, faces) unshared,
-    its three UVs at texel k's centre."""
+    its corners those of patch slot k."""
     f = np.asarray(faces, np.int64)
     v = np.asarray(points, np.float32)[f].reshape(-1, 3)
     n = int(f.shape[0])
-    return Mesh(v, implicit_uvs(n, width, height), np.arange(3 * n, dtype=np.int32).reshape(n, 3))
+    return Mesh(
+        v, implicit_uvs(n, width, height, patch), np.arange(3 * n, dtype=np.int32).reshape(n, 3)
+    )
 
 
 def encode_positions(mesh: Mesh, qp: int, level: int) -> bytes:
@@ -209,15 +246,23 @@ def draco_order(mesh: Mesh, level: int, data: bytes | None = None) -> I64:
     return hit[0]
 
 
-def implicit_atlas(atlas: FeatureAtlas, mesh: Mesh, order: I64) -> FeatureAtlas:
-    """The atlas a ``qt 0`` decoder samples: texel k holds the features of the texel of
-    original triangle ``order[k]``; texels past the last triangle are transparent (0)."""
+def implicit_atlas(atlas: FeatureAtlas, mesh: Mesh, order: I64, patch: int = 1) -> FeatureAtlas:
+    """The atlas a ``qt 0`` decoder samples: slot k holds the texels of the slot of
+    original triangle ``order[k]`` (texel j to texel j in ``PatchLayout.local_texels``
+    order, which maps an even half onto an odd one exactly); texels of no decoded triangle
+    are transparent (0)."""
     w, h = atlas.width, atlas.height
-    src = face_texels(mesh, w, h)[order]
+    src_slots = face_slots(mesh, w, h, patch)[np.asarray(order, np.int64)]
+    n = len(src_slots)
     out = []
+    if n:
+        full = PatchLayout(max(mesh.n_faces, n), patch, w, h).texels_of_faces()
+        src = full[src_slots].reshape(-1)
+        dst = full[:n].reshape(-1)
     for img in (atlas.feat0, atlas.feat1):
         flat = np.zeros((w * h, 4), np.uint8)
-        flat[: len(src)] = img.reshape(-1, 4)[src]
+        if n:
+            flat[dst] = img.reshape(-1, 4)[src]
         out.append(flat.reshape(h, w, 4))
     return FeatureAtlas(out[0], out[1])
 

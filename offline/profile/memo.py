@@ -35,7 +35,7 @@ from nerfhub.offline.encode.encoders import (
     texture_key,
     variant_mlp,
 )
-from nerfhub.offline.encode.layout import face_texels
+from nerfhub.offline.encode.layout import coder, face_slots, implicit_coders
 from nerfhub.offline.profile.quality import QualityEvaluator, QualityScore
 from nerfhub.offline.scene.atlas import FeatureAtlas
 from nerfhub.offline.scene.representation import Representation
@@ -118,7 +118,7 @@ class VariantCosts:
         self.prefix = f"v{MEMO_VERSION}/{prefix}"
         self._mlp: dict[tuple[int, int], int] = {}
         self.quality_computed = 0
-        self._implicit: bool | None = None
+        self._implicit: tuple[int, ...] | None = None
         self._atlases: dict[tuple[int, int], FeatureAtlas] = {}
         #: the sizes this process has read or written, by memo key: a size never changes
         #: for its key, and the exact front alone reads a great many of them (each a
@@ -126,15 +126,33 @@ class VariantCosts:
         self._sizes: dict[str, int] = {}
 
     @property
-    def implicit_supported(self) -> bool:
-        """Whether the atlas has one texel per triangle, as ``qt`` 0 needs."""
+    def implicit_coders(self) -> tuple[int, ...]:
+        """The Draco coders ``qt`` 0 can use with this atlas (``layout.implicit_coders``;
+        none when its UVs are not a patch layout)."""
         if self._implicit is None:
             try:
-                face_texels(self.rep.mesh, self.rep.atlas.width, self.rep.atlas.height)
-                self._implicit = True
+                face_slots(
+                    self.rep.mesh, self.rep.atlas.width, self.rep.atlas.height, self.rep.patch
+                )
+                self._implicit = implicit_coders(self.rep.patch)
             except InputError:
-                self._implicit = False
+                self._implicit = ()
         return self._implicit
+
+    @property
+    def implicit_supported(self) -> bool:
+        """Whether some variant can use implicit texel addressing (``qt`` 0)."""
+        return bool(self.implicit_coders)
+
+    def allows(self, knobs: Knobs) -> bool:
+        """Whether ``knobs`` can be encoded: ``qt`` 0 only with a coder of
+        ``implicit_coders``."""
+        return not knobs.implicit or coder(knobs.draco_cl) in self.implicit_coders
+
+    @property
+    def atlas_layouts(self) -> tuple[int, ...]:
+        """The atlas orders variants use: -1 (explicit UVs), then each implicit coder's."""
+        return (-1, *self.implicit_coders)
 
     def _texture_key(self, bd: int, cf: int, cs: int, level: int, layout: int) -> str:
         return f"{self.prefix}/tex/{bd}/{cf}/{cs}/{level}/{layout}"

@@ -148,7 +148,7 @@ def _run_task(task: tuple[Any, ...]) -> Any:
         # in every atlas layout the exact front reads (explicit UVs; with one texel per
         # triangle, Draco's two coders' orders too): encoded here in threads, not one by
         # one in the first width's exact front
-        layouts = (-1, 0, 1) if _CTX.costs.implicit_supported else (-1,)
+        layouts = _CTX.costs.atlas_layouts
         keys = [(*t, lay) for lay in layouts for t in texture_grid() if t[0] == task[1]]
         for a in range(0, len(keys), 50):  # in the memo 50 at a time: a killed job resumes
             _CTX.costs.prefetch_texture_keys(keys[a : a + 50])

@@ -189,8 +189,8 @@ def evaluate_batch(
     knobs = [row_knobs(width, r) for r in rows]
     order = []
     for i in np.lexsort((rows[:, ti], rows[:, qi])):
-        if knobs[i].implicit and not costs.implicit_supported:
-            out[i] = UNAVAILABLE  # qt 0 needs one texel per triangle: never chosen
+        if not costs.allows(knobs[i]):
+            out[i] = UNAVAILABLE  # qt 0 needs a patch layout and a coder it allows
         else:
             order.append(int(i))
     costs.prefetch([knobs[i] for i in order], threads)
@@ -458,9 +458,9 @@ def exact_front(width: int, costs: VariantCosts) -> ExactFront:
     """The exhaustive front of one width through separability (module docstring)."""
     t0 = time.perf_counter()
     # the smallest texture per (BD, atlas layout): -1 trained order (explicit UVs), 0/1 the
-    # order of Draco's sequential / edgebreaker coder (QT 0: texel k = decoded triangle k)
+    # order of Draco's sequential / edgebreaker coder (QT 0: patch slot k = decoded triangle k)
     best_tex: dict[tuple[int, int], tuple[int, tuple[int, int, int, int]]] = {}
-    for layout in (-1, 0, 1) if costs.implicit_supported else (-1,):
+    for layout in costs.atlas_layouts:
         for tkey in texture_grid():
             size = costs.texture_bytes(*tkey, layout)
             key = (tkey[0], layout)
@@ -475,6 +475,8 @@ def exact_front(width: int, costs: VariantCosts) -> ExactFront:
             best: tuple[int, Knobs] | None = None
             for cl in knob_values("draco_cl"):
                 k0 = Knobs(width, bd, 0, 0, 0, qp, qt, cl)
+                if not costs.allows(k0):
+                    continue
                 _, tex = best_tex[(bd, atlas_layout(k0))]
                 k = Knobs(width, bd, tex[1], tex[2], tex[3], qp, qt, cl)
                 size = costs.size(k)

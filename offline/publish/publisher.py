@@ -198,6 +198,8 @@ def build_catalog(
         "scene": {
             "type": model.scene_type,
             "resolution": [int(cam0.width), int(cam0.height)] if cam0 else [0, 0],
+            # the atlas's patch layout: what a qt 0 decoder rebuilds UVs from
+            "patch": model.patch,
         },
         "widths": list(model.widths),
         "reference": {"width": model.widths[-1], "bits": 8, "views": list(profile.views)},

@@ -72,14 +72,16 @@ def load_variant(store: Path | str, name: str, which: str) -> tuple[Representati
         return blobs.read(v["blobs"][role]["sha256"], verify=True)
 
     mlp = decode_mlp(blob("mlp"))
+    patch = int(doc["scene"].get("patch", 1))
     atlas = FeatureAtlas(feat0=decode_png(blob("feat0")), feat1=decode_png(blob("feat1")))
     rep = Representation(
         scene_type=doc["scene"]["type"],
-        # qt 0 (no texture coordinates): triangle k samples texel k of this atlas
-        mesh=decode_geometry(blob("geometry"), (atlas.width, atlas.height)),
+        # qt 0 (no texture coordinates): triangle k takes patch slot k of this atlas
+        mesh=decode_geometry(blob("geometry"), (atlas.width, atlas.height), patch),
         atlas=atlas,
         mlp=SlimmableMLP(master=mlp, widths=(mlp.width,)),
         frames=frames_of(doc),
         metadata={"scene": name, "variant": v["id"], "knobs": v["knobs"]},
+        patch=patch,
     )
     return rep, v

@@ -52,6 +52,14 @@ class Representation:
     frames: tuple[Frame, ...] = ()
     #: Provenance and anything else worth keeping (preset, seed, timings, dataset path).
     metadata: Mapping[str, Any] = field(default_factory=dict)
+    #: texels along a triangle's side of the atlas' patch layout (``offline/scene/patches.py``;
+    #: 1: one texel per triangle). The UVs carry the layout; implicit texel addressing
+    #: (``qt`` 0) rebuilds them from it.
+    patch: int = 1
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.patch, int) or isinstance(self.patch, bool) or self.patch < 1:
+            raise RepresentationError(f"patch must be an integer >= 1, got {self.patch!r}")
 
     @property
     def widths(self) -> tuple[int, ...]:
@@ -79,7 +87,11 @@ class Representation:
             "version": FORMAT_VERSION,
             "scene_type": self.scene_type,
             "widths": list(self.widths),
-            "atlas": {"width": self.atlas.width, "height": self.atlas.height},
+            "atlas": {
+                "width": self.atlas.width,
+                "height": self.atlas.height,
+                "patch": self.patch,
+            },
             "mesh": {"vertices": self.mesh.n_vertices, "faces": self.mesh.n_faces},
             "frames": [f.to_json() for f in self.frames],
             "metadata": dict(self.metadata),
@@ -120,6 +132,8 @@ class Representation:
             )
             mlp = SlimmableMLP.from_json(_read_json(folder / "mlp.json"))
             frames = tuple(Frame.from_json(f) for f in header.get("frames", []))
+            atlas_info = header.get("atlas", {})
+            patch = atlas_info.get("patch", 1) if isinstance(atlas_info, dict) else 1
         except RepresentationError:
             raise
         except InputError as exc:
@@ -131,6 +145,7 @@ class Representation:
             mlp=mlp,
             frames=frames,
             metadata=dict(header.get("metadata", {})),
+            patch=patch,
         )
 
     def export_mobilenerf(

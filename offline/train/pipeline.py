@@ -136,6 +136,12 @@ def train_scene(
 
     header = load_dataset(data_dir, load_images=False)
     factor = downscale_for(header, config)
+    target = config.synthetic_width if header.scene_type == "synthetic" else config.forward_width
+    if target is not None and target > header.width:
+        log(
+            f"{data_dir}: images are {header.width}×{header.height}, smaller than the "
+            f"preset's {target} px width: training at their own resolution"
+        )
     work.mkdir(parents=True, exist_ok=True)
     sync_work(work, fingerprints, log)
     ds = load_dataset(data_dir, splits=("train",), downscale=factor)
@@ -164,7 +170,8 @@ def train_scene(
     timings["surface_s"] = time.perf_counter() - t
     log(
         f"surface: {surface.mesh.n_faces} triangles, atlas {surface.atlas_width}x"
-        f"{surface.atlas_height}"
+        f"{surface.atlas_height}, {surface.patch}×{surface.patch}-texel patches "
+        f"({surface.layout.texels_per_face} texels per triangle)"
     )
 
     t = time.perf_counter()
@@ -238,6 +245,7 @@ def train_scene(
         mlp=SlimmableMLP(texels.master, texels.widths, tuned),
         frames=all_frames,
         metadata={**meta, "procedure": "nerfhub (constrained progressive + SMF)"},
+        patch=surface.patch,
     )
     model.save(out / "model", overwrite=True)
 
@@ -265,6 +273,7 @@ def train_scene(
             mlp=SlimmableMLP(base.master, base.widths),
             frames=all_frames,
             metadata={**meta, "procedure": "MobileNeRF baseline (single width 16)"},
+            patch=surface.patch,
         )
         baseline.save(out / "baseline", overwrite=True)
     timings["train_total_s"] = time.perf_counter() - t0
@@ -280,6 +289,7 @@ def train_scene(
         "downscale": factor,
         "triangles": surface.mesh.n_faces,
         "atlas": [surface.atlas_width, surface.atlas_height],
+        "patch": surface.patch,
         "pixels": pixels.n_pixels,
         "background_error": pixels.background_error,
         "widths": list(texels.widths),

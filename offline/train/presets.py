@@ -1,8 +1,9 @@
 """Training presets: one frozen base, each preset a named ``dataclasses.replace`` of it.
 
 ``tiny``    the built-in scene at its own 100×100, in minutes on a CPU; tests, demo.
-``default`` synthetic scenes at 200×200, forward-facing at 252×189, on a CPU (training
-            times and PSNRs: docs/results/training.md).
+``default`` synthetic scenes at their own resolution up to 400×400, forward-facing at
+            504×378 (LLFF's ``images_8``), on a CPU (training times and PSNRs:
+            docs/results/training.md).
 ``paper``   the paper's resolutions (800×800, 1008×756) and finer grids, for a GPU: JAX uses
             a CUDA build of jaxlib when one is installed, nothing else changes.
 
@@ -74,9 +75,13 @@ class TrainConfig:
     #: photographs the most opaque level without holes). A binarized field
     #: (``field.binary_steps``) always uses its ``field.binary_alpha``
     surface_alpha: float | None = None
-    #: texels per triangle side in the atlas: 1 (one texel per triangle) or 2 (2×2 blocks,
-    #: three corner texels per triangle: finer texture detail for 4× the atlas)
-    texels_per_triangle: int = 1
+    #: texels per pixel along a side of the training views: each triangle's patch is sized
+    #: so a texel covers about ``1 / texel_density`` pixels of the median triangle in its
+    #: best view (``surface.choose_patch``); ignored when ``patch`` is set
+    texel_density: float = 1.0
+    #: texels along a triangle's side (``offline/scene/patches.py``): 1 = one texel per
+    #: triangle; None: from ``texel_density``
+    patch: int | None = None
     #: G-buffer supersampling (the viewer's, MobileNeRF's: 2)
     supersample: int = 2
     #: stage 3: texels + slimmable MLP (constrained progressive training, paper §3.1.1)
@@ -96,8 +101,10 @@ class TrainConfig:
             )
         if self.surface_alpha is not None and not 0.0 < self.surface_alpha < 1.0:
             raise InputError(f"surface_alpha must be in (0, 1), got {self.surface_alpha}")
-        if self.texels_per_triangle not in (1, 2):
-            raise InputError(f"texels_per_triangle must be 1 or 2, got {self.texels_per_triangle}")
+        if not 0.0 < self.texel_density <= 8.0:
+            raise InputError(f"texel_density must be in (0, 8], got {self.texel_density}")
+        if self.patch is not None and not 1 <= self.patch <= 32:
+            raise InputError(f"patch must be 1..32 or None, got {self.patch}")
         if not 1 <= self.supersample <= 4:
             raise InputError(f"supersample must be 1..4, got {self.supersample}")
         if self.forward_step_voxels is not None and not 0 < self.forward_step_voxels <= 4:
@@ -176,6 +183,8 @@ PRESETS: dict[str, TrainConfig] = {
     "default": replace(
         _BASE,
         preset="default",
+        synthetic_width=400,
+        forward_width=504,
         # synthetic scenes too sample one voxel apart: faster at the same field PSNR
         # (benchmarks/bench_field.py --compare spacing; docs/training.md § Stages)
         field=replace(

@@ -34,7 +34,7 @@ from nerfhub.offline.train.hull import hull_box
 from nerfhub.offline.train.presets import TrainConfig
 from nerfhub.offline.train.pseudo import midway_cameras
 from nerfhub.offline.train.space import SceneSpace
-from nerfhub.offline.train.surface import TexelMesh, build_surface, face_centroids
+from nerfhub.offline.train.surface import TexelMesh, build_surface
 from nerfhub.offline.train.surface_level import surface_opacity
 
 STAGES = ("field", "surface", "texels", "smf", "baseline")
@@ -64,9 +64,10 @@ def stage_fingerprints(data_dir: Path, config: TrainConfig) -> dict[str, Any]:
         **field,
         "surface_alpha": config.surface_alpha,
         "supersample": config.supersample,
-        "texels_per_triangle": config.texels_per_triangle,
+        "texel_density": config.texel_density,
+        "patch": config.patch,
         "forward_pseudo_views": config.forward_pseudo_views,
-        "surface_method": 5,  # bump when the extraction itself changes (cached surfaces)
+        "surface_method": 6,  # bump when the extraction itself changes (cached surfaces)
     }
     texels = {**surface, "texels": asdict(config.texels)}
     out = {
@@ -197,7 +198,7 @@ def stage_surface(
     if cache.exists():
         with np.load(cache) as z:
             mesh = Mesh(z["vertices"], z["uvs"], z["faces"])
-            return TexelMesh(mesh, int(z["atlas_width"]), int(z["atlas_height"]), int(z["cell"]))
+            return TexelMesh(mesh, int(z["atlas_width"]), int(z["atlas_height"]), int(z["patch"]))
     train = ds.split("train")
     cams = [f.camera for f in train.frames]
     assert train.alpha is not None
@@ -209,7 +210,8 @@ def stage_surface(
         level,
         cams + list(pseudo or []),
         config.supersample,
-        cell=config.texels_per_triangle,
+        patch=config.patch,
+        texel_density=config.texel_density,
     )
     m = surface.mesh
     _save_npz(
@@ -219,26 +221,28 @@ def stage_surface(
         faces=m.faces,
         atlas_width=surface.atlas_width,
         atlas_height=surface.atlas_height,
-        cell=surface.cell,
+        patch=surface.patch,
     )
     return surface
 
 
 def initial_logits(surface: TexelMesh, field: FieldResult) -> NDArray[np.float32]:
-    """Texel logits seeded from the field's colour at each triangle (features 0-2), 0.5
+    """Texel logits seeded from the field's colour where each texel lies on its triangle
+    (features 0-2; the point a texel stands for, ``PatchLayout.texel_barycentrics``), 0.5
     elsewhere; unused texels stay at 0.5. The colour is interpolated as the field trained
     it: its logits, then the sigmoid (``FieldResult.color_logits``)."""
     from scipy.ndimage import map_coordinates
 
-    centroids = face_centroids(surface.mesh)
-    unit = field.space.to_unit(field.space.to_space(centroids)).clip(0.0, 1.0)
+    layout = surface.layout
+    corners = surface.mesh.vertices.astype(np.float64)[surface.mesh.faces]  # (F, 3, 3)
+    points = np.einsum("jk,fkd->fjd", layout.texel_barycentrics(), corners).reshape(-1, 3)
+    unit = field.space.to_unit(field.space.to_space(points)).clip(0.0, 1.0)
     coords = (unit * (field.resolution - 1)).T
     logits = np.zeros((surface.n_texels, 8), np.float64)  # sigmoid(0) = 0.5
-    texels = surface.texels_of_faces()
+    texels = layout.texels_of_faces().reshape(-1)
     colour = field.color_logits()
     for c in range(3):
-        at = map_coordinates(colour[..., c], coords, order=1, mode="nearest")
-        logits[texels.reshape(-1), c] = np.repeat(at, texels.shape[1])
+        logits[texels, c] = map_coordinates(colour[..., c], coords, order=1, mode="nearest")
     bound = math.log(0.98 / 0.02)  # features kept in [0.02, 0.98], off the sigmoid's flats
     return logits.clip(-bound, bound).astype(np.float32)
 

@@ -1,4 +1,4 @@
-"""From a trained density grid to a triangle mesh with a one-texel-per-triangle atlas.
+"""From a trained density grid to a triangle mesh with a texel patch per triangle.
 
 Stage 2 of nerfhub's CPU training (stage 1 fits a dense grid radiance field, stage 3 trains
 texel features and the MLP through the rasterizer, ``offline/render/raster.py``).
@@ -15,12 +15,13 @@ optimization needs GPU days. On a CPU we instead
    (``visible_faces``: every triangle that wins at least one sample of the 2×
    supersampled G-buffer of some training view is kept; a forward scene's pseudo views
    between its photographs count as training views here, ``offline/train/pseudo.py``),
-3. give each remaining triangle **one texel** of the feature atlas, with unshared vertices
-   as MobileNeRF's quads have (``texel_atlas``).
+3. give each remaining triangle a **patch** of ``K(K+1)/2`` texels of the feature atlas
+   (two triangles per ``K × (K+1)`` block, ``offline/scene/patches.py``), with unshared
+   vertices as MobileNeRF's quads have (``texel_atlas``). ``K`` is chosen so that a texel
+   covers about one pixel of the training views (``choose_patch``), where MobileNeRF fixes
+   a 17×17-texel patch per quad at 800×800.
 
-So texture detail equals triangle size: about one image pixel at the default preset's grid
-resolution, instead of MobileNeRF's 17×17-texel patch per quad. Opacity is still binary
-(the atlas' alpha), and view dependence still comes from the MLP.
+Opacity is still binary (the atlas' alpha), and view dependence still comes from the MLP.
 
 Grid convention (the field module follows it): ``density[ix, iy, iz]`` is σ at grid node
 ``(ix, iy, iz)``, which sits at unit coordinate ``(ix, iy, iz) / (R − 1)`` (node-centred);
@@ -42,6 +43,7 @@ from nerfhub.offline.data.camera import Camera
 from nerfhub.offline.data.dataset import Frame
 from nerfhub.offline.render.raster import rasterize
 from nerfhub.offline.scene.mesh import Mesh
+from nerfhub.offline.scene.patches import PatchLayout
 from nerfhub.offline.train.space import SceneSpace
 
 F32 = NDArray[np.float32]
@@ -49,7 +51,6 @@ F64 = NDArray[np.float64]
 I32 = NDArray[np.int32]
 BoolArray = NDArray[np.bool_]
 
-ATLAS_MULTIPLE = 4  # atlas sides are multiples of 4 (texture upload alignment)
 #: a triangle is degenerate when its height is below this fraction of its longest edge
 DEGENERATE_RATIO = 1e-6
 
@@ -174,17 +175,47 @@ def visible_faces(
     Returns:
         (F,) bool, True for the triangles some camera sees.
     """
+    return visible_area(vertices, faces, cameras, supersample) > 0
+
+
+def visible_area(
+    vertices: NDArray[Any],
+    faces: NDArray[Any],
+    cameras: Iterable[Camera | Frame],
+    supersample: int = 2,
+) -> F64:
+    """(F,) each triangle's largest visible area over the cameras, in image pixels²: the
+    G-buffer samples it wins in its best view over ``supersample²`` (0: never seen).
+    ``visible_faces`` is where this is positive; ``choose_patch`` sizes texels from it."""
     if int(supersample) != supersample or supersample < 1:
         raise InputError(f"supersample must be a positive integer, got {supersample}")
     v, f = _check_triangles(vertices, faces)
     mesh = Mesh(v, np.full((v.shape[0], 2), 0.5, np.float32), f)
     opaque = np.ones((1, 1), dtype=np.bool_)
-    seen = np.zeros(mesh.n_faces, dtype=np.bool_)
+    best = np.zeros(mesh.n_faces, dtype=np.int64)
     for cam in cameras:
         camera = cam.camera if isinstance(cam, Frame) else cam
         won = rasterize(mesh, camera.scaled(int(supersample)), opaque).face
-        seen[won[won >= 0]] = True
-    return seen
+        np.maximum(best, np.bincount(won[won >= 0], minlength=mesh.n_faces), out=best)
+    return best / float(supersample) ** 2
+
+
+def choose_patch(areas: NDArray[Any], density: float) -> int:
+    """Texels along a triangle's side so that a texel covers about ``1 / density`` image
+    pixels of the median triangle in its best training view.
+
+    A patch of ``K`` texels puts a triangle's legs ``L = K − 3/4`` texels long
+    (``offline/scene/patches.py``), its area ``L²/2`` texels; matching that to ``density²``
+    times the median visible area ``A`` (px²) gives ``K = round(density·√(2A) + 3/4)``,
+    at least 1.
+    """
+    if not density > 0:
+        raise InputError(f"texel_density must be > 0, got {density}")
+    seen = np.asarray(areas, np.float64)
+    seen = seen[seen > 0]
+    if not seen.size:
+        return 1
+    return max(1, round(density * float(np.sqrt(2.0 * np.median(seen))) + 0.75))
 
 
 def _check_triangles(vertices: NDArray[Any], faces: NDArray[Any]) -> tuple[F32, I32]:
@@ -202,39 +233,26 @@ def _check_triangles(vertices: NDArray[Any], faces: NDArray[Any]) -> tuple[F32, 
 # -- 3. the atlas --------------------------------------------------------------------------
 @dataclass(frozen=True)
 class TexelMesh:
-    """Unshared-vertex triangles, triangle ``t`` owning texel ``t`` of the atlas.
-
-    Texel ``t`` is at row ``t // atlas_width``, column ``t % atlas_width`` (row 0 at the
-    top, ``offline/scene/atlas.py``'s convention); the texels past the last triangle are unused.
-    """
+    """Unshared-vertex triangles, each owning a ``patch``-texel patch of the atlas
+    (``offline/scene/patches.py``: triangle ``t`` in block ``t // 2``; with ``patch = 1``
+    texel ``t``, row ``t // atlas_width``, column ``t % atlas_width``)."""
 
     mesh: Mesh
     atlas_width: int
     atlas_height: int
-    #: texels per triangle side: 1 = one texel per triangle; 2 = a 2×2 block per triangle,
-    #: its three corners UV-mapped to three of the texels (the fourth is a spare), so the
-    #: features vary across the triangle (``texel_atlas``)
-    cell: int = 1
+    #: texels along a triangle's side (``PatchLayout.patch``); 1 = one texel per triangle
+    patch: int = 1
 
     def __post_init__(self) -> None:
         if self.atlas_width < 1 or self.atlas_height < 1:
             raise InputError(
                 f"atlas must be at least 1×1, got {self.atlas_width}×{self.atlas_height}"
             )
-        if self.cell not in (1, 2):
-            raise InputError(f"texels per triangle side must be 1 or 2, got {self.cell}")
-        if self.cell == 2:
-            cols = self.atlas_width // 2
-            if self.mesh.n_faces > cols * (self.atlas_height // 2):
-                raise InputError(
-                    f"{self.mesh.n_faces} triangles do not fit a "
-                    f"{self.atlas_width}×{self.atlas_height} atlas (2×2 texels each)"
-                )
-        elif self.mesh.n_faces > self.n_texels:
-            raise InputError(
-                f"{self.mesh.n_faces} triangles do not fit a "
-                f"{self.atlas_width}×{self.atlas_height} atlas (one texel each)"
-            )
+        self.layout  # noqa: B018 - validates that the triangles fit
+
+    @property
+    def layout(self) -> PatchLayout:
+        return PatchLayout(self.mesh.n_faces, self.patch, self.atlas_width, self.atlas_height)
 
     @property
     def n_texels(self) -> int:
@@ -244,88 +262,83 @@ class TexelMesh:
     @property
     def used(self) -> BoolArray:
         """(atlas_height, atlas_width) bool: True for the texels owned by a triangle."""
-        flat = np.zeros(self.n_texels, dtype=np.bool_)
-        flat[self.texels_of_faces().reshape(-1)] = True
-        return flat.reshape(self.atlas_height, self.atlas_width)
-
-    def texel_of_face(self) -> NDArray[np.int64]:
-        """(F,) flat texel index ``row · atlas_width + col`` of each triangle's first texel
-        (with one texel per triangle: ``arange(F)``)."""
-        return self.texels_of_faces()[:, 0]
+        return self.layout.used()
 
     def texels_of_faces(self) -> NDArray[np.int64]:
-        """(F, cell²) flat texels of each triangle: with cell 2, the texels of its corners
-        0, 1, 2 and then the spare."""
-        n = self.mesh.n_faces
-        if self.cell == 1:
-            return np.arange(n, dtype=np.int64)[:, None]
-        br, bc = np.divmod(np.arange(n, dtype=np.int64), self.atlas_width // 2)
-        top, bottom, left, right = 2 * br, 2 * br + 1, 2 * bc, 2 * bc + 1
-        w = self.atlas_width
-        return np.stack(
-            [bottom * w + left, bottom * w + right, top * w + left, top * w + right], axis=1
-        )
+        """(F, K(K+1)/2) flat texels of each triangle (``PatchLayout.texels_of_faces``)."""
+        return self.layout.texels_of_faces()
 
 
-def atlas_size(n_faces: int) -> tuple[int, int]:
-    """``(width, height)`` of a near-square atlas with one texel per triangle.
+def texel_atlas(vertices: NDArray[Any], faces: NDArray[Any], patch: int = 1) -> TexelMesh:
+    """Unshare the vertices (3 per triangle, like MobileNeRF's quads) and give each
+    triangle its patch: vertex ``i`` of triangle ``t`` gets corner ``P_i`` of its half of
+    block ``t // 2`` (``PatchLayout.corner_uvs``).
 
-    ``width = ceil(√F)`` and ``height = ceil(F / width)``, each rounded up to a multiple
-    of 4 (and at least 4).
-    """
-    if n_faces < 1:
-        raise InputError(f"an atlas needs at least one triangle, got {n_faces}")
-    width = _round_up(int(np.ceil(np.sqrt(n_faces))), ATLAS_MULTIPLE)
-    height = _round_up(-(-n_faces // width), ATLAS_MULTIPLE)
-    return width, height
-
-
-def _round_up(n: int, multiple: int) -> int:
-    return max(multiple, -(-n // multiple) * multiple)
-
-
-def texel_atlas(vertices: NDArray[Any], faces: NDArray[Any], cell: int = 1) -> TexelMesh:
-    """Unshare the vertices (3 per triangle, like MobileNeRF's quads) and map each triangle
-    into the atlas.
-
-    ``cell = 1``: triangle ``t`` gets texel ``t``, all three UVs at that texel's centre
-    ``u = (col + ½)/W``, ``v = 1 − (row + ½)/H`` (docs/formats.md: row 0 is the top).
-    ``cell = 2``: triangle ``t`` gets the 2×2 block ``t``; its corners 0, 1, 2 sit at the
-    centres of the block's bottom-left, bottom-right and top-left texels, so nearest
-    sampling splits the triangle into three regions of their own features (the top-right
-    texel, beyond the hypotenuse, is a spare that no interior point samples).
+    Raises:
+        PatchError: when the atlas would exceed ``patches.MAX_ATLAS_SIDE`` (the message
+            names the largest patch that fits).
     """
     v, f = _check_triangles(vertices, faces)
     n = int(f.shape[0])
-    if cell == 2:
-        cols, rows = atlas_size(n)
-        width, height = 2 * cols, 2 * rows
-        surface = TexelMesh(
-            Mesh(
-                v[f].reshape(-1, 3),
-                np.zeros((3 * n, 2), np.float32),
-                np.arange(3 * n, dtype=np.int32).reshape(n, 3),
-            ),
-            width,
-            height,
-            cell=2,
-        )
-        corners = surface.texels_of_faces()[:, :3].reshape(-1)
-        row, col = np.divmod(corners, width)
-        uv = np.stack([(col + 0.5) / width, 1.0 - (row + 0.5) / height], axis=1)
-        mesh = Mesh(surface.mesh.vertices, uv.astype(np.float32), surface.mesh.faces)
-        return TexelMesh(mesh=mesh, atlas_width=width, atlas_height=height, cell=2)
-    if cell != 1:
-        raise InputError(f"texels per triangle side must be 1 or 2, got {cell}")
-    width, height = atlas_size(n)
-    row, col = np.divmod(np.arange(n), width)
-    uv = np.stack([(col + 0.5) / width, 1.0 - (row + 0.5) / height], axis=1)
+    layout = PatchLayout.for_faces(n, patch)
     mesh = Mesh(
         vertices=v[f].reshape(-1, 3),
-        uvs=np.repeat(uv, 3, axis=0).astype(np.float32),
+        uvs=layout.corner_uvs().reshape(-1, 2),
         faces=np.arange(3 * n, dtype=np.int32).reshape(n, 3),
     )
-    return TexelMesh(mesh=mesh, atlas_width=width, atlas_height=height)
+    return TexelMesh(mesh=mesh, atlas_width=layout.width, atlas_height=layout.height, patch=patch)
+
+
+def texel_neighbours(surface: TexelMesh) -> NDArray[np.int32]:
+    """Pairs of neighbouring texels, (E, 2) flat texel indices, for the smoothness prior.
+
+    Within a patch, texels side by side in the atlas are paired. Across triangles: the
+    un-shared vertices are merged back by exact position (they are copies), every edge is
+    keyed by its two merged vertex ids, and two triangles with a common key pair the texels
+    each samples at the same ``K`` points along that edge (with one texel per triangle:
+    the two triangles' texels).
+    """
+    mesh, layout = surface.mesh, surface.layout
+    k = layout.patch
+    _, merged = np.unique(mesh.vertices, axis=0, return_inverse=True)
+    f = merged.reshape(-1)[mesh.faces]  # (F, 3) merged vertex ids
+    slots = np.array([[0, 1], [1, 2], [2, 0]])
+    ends = f[:, slots].reshape(-1, 2)  # (3F, 2) vertex ids of each edge
+    slot = np.tile(slots, (mesh.n_faces, 1))
+    face = np.repeat(np.arange(mesh.n_faces), 3)
+    swap = ends[:, 0] > ends[:, 1]
+    ends[swap] = ends[swap][:, ::-1]
+    slot[swap] = slot[swap][:, ::-1]
+    key = ends[:, 0].astype(np.int64) * (int(merged.max()) + 1) + ends[:, 1]
+    order = np.argsort(key, kind="stable")
+    key, face, slot = key[order], face[order], slot[order]
+    same = np.flatnonzero(key[1:] == key[:-1])  # consecutive equal keys: a shared edge
+    same = same[face[same] != face[same + 1]]
+    pairs = []
+    for t in (np.arange(k) + 0.5) / k:  # K points along each shared edge, same on both sides
+        sides = []
+        for at in (same, same + 1):
+            bary = np.zeros((len(at), 3))
+            rows = np.arange(len(at))
+            bary[rows, slot[at, 0]] = 1.0 - t
+            bary[rows, slot[at, 1]] = t
+            sides.append(layout.texel_at(face[at], bary))
+        pairs.append(np.stack(sides, axis=1))
+    if k > 1:  # side by side within each patch
+        texels = layout.texels_of_faces()
+        c, r = layout.local_texels(False)
+        index = {(int(ci), int(ri)): j for j, (ci, ri) in enumerate(zip(c, r, strict=True))}
+        local = [
+            (j, index[nb])
+            for (ci, ri), j in index.items()
+            for nb in ((ci + 1, ri), (ci, ri + 1))
+            if nb in index
+        ]
+        ja, jb = np.array(local).T
+        pairs.append(np.stack([texels[:, ja].reshape(-1), texels[:, jb].reshape(-1)], axis=1))
+    out = np.concatenate(pairs) if pairs else np.zeros((0, 2), np.int64)
+    out = out[out[:, 0] != out[:, 1]]
+    return np.unique(np.sort(out, axis=1), axis=0).astype(np.int32)
 
 
 # -- 4. per-triangle positions -------------------------------------------------------------
@@ -381,18 +394,24 @@ def build_surface(
     cameras: Iterable[Camera | Frame],
     supersample: int = 2,
     min_faces: int = 1,
-    cell: int = 1,
+    patch: int | None = 1,
+    texel_density: float = 1.0,
 ) -> TexelMesh:
-    """Marching cubes → keep the triangles the training cameras see → one texel each.
+    """Marching cubes → keep the triangles the training cameras see → a patch each.
+
+    ``patch`` None: chosen so a texel covers about ``1 / texel_density`` pixels of the
+    training views (``choose_patch``).
 
     Raises:
         InputError: when the field has no surface at ``level``, or fewer than ``min_faces``
-            triangles are seen by any training camera.
+            triangles are seen by any training camera; ``PatchError`` when the patches do
+            not fit the atlas limit.
     """
     vertices, faces = extract_surface(density, space, level)
     if space.kind == "ndc":
         vertices, faces = with_backdrop(vertices, faces, space, density.shape[0])
-    seen = visible_faces(vertices, faces, cameras, supersample)
+    areas = visible_area(vertices, faces, cameras, supersample)
+    seen = areas > 0
     n_seen = int(seen.sum())
     if n_seen == 0:
         raise InputError(
@@ -404,41 +423,5 @@ def build_surface(
             f"only {n_seen} of {faces.shape[0]} surface triangles are seen by the training "
             f"cameras, fewer than the {min_faces} required — check the poses/bounds"
         )
-    return texel_atlas(vertices, faces[seen], cell)
-
-
-def texel_neighbours(surface: TexelMesh) -> NDArray[np.int32]:
-    """Pairs of neighbouring texels, (E, 2) flat texel indices.
-
-    The un-shared vertices are merged back by exact position (they are copies) and every
-    triangle edge is keyed by its two merged vertex ids; triangles with a common key are
-    neighbours. With one texel per triangle a pair is the two triangles' texels; with 2×2
-    blocks the texels at the same shared vertex are paired (both ends of the edge), and
-    each block's own texels are paired with each other. Texel training uses the pairs for
-    its smoothness prior.
-    """
-    mesh = surface.mesh
-    _, merged = np.unique(mesh.vertices, axis=0, return_inverse=True)
-    f = merged.reshape(-1)[mesh.faces]  # (F, 3) merged vertex ids
-    slots = np.array([[0, 1], [1, 2], [2, 0]])
-    ends = f[:, slots].reshape(-1, 2)  # (3F, 2) vertex ids of each edge
-    slot = np.tile(slots, (mesh.n_faces, 1))
-    face = np.repeat(np.arange(mesh.n_faces), 3)
-    swap = ends[:, 0] > ends[:, 1]
-    ends[swap] = ends[swap][:, ::-1]
-    slot[swap] = slot[swap][:, ::-1]
-    key = ends[:, 0].astype(np.int64) * (int(merged.max()) + 1) + ends[:, 1]
-    order = np.argsort(key, kind="stable")
-    key, face, slot = key[order], face[order], slot[order]
-    same = np.flatnonzero(key[1:] == key[:-1])  # consecutive equal keys: a shared edge
-    same = same[face[same] != face[same + 1]]
-    texels = surface.texels_of_faces()
-    if surface.cell == 1:
-        pairs = np.stack([texels[face[same], 0], texels[face[same + 1], 0]], axis=1)
-        return pairs.astype(np.int32)
-    a, b = face[same], face[same + 1]
-    across = [
-        np.stack([texels[a, slot[same, e]], texels[b, slot[same + 1, e]]], axis=1) for e in (0, 1)
-    ]
-    inner = [texels[:, [i, j]] for i, j in ((0, 1), (1, 2), (2, 0), (3, 1), (3, 2))]
-    return np.concatenate(across + inner).astype(np.int32)
+    k = choose_patch(areas, texel_density) if patch is None else patch
+    return texel_atlas(vertices, faces[seen], k)

@@ -208,6 +208,32 @@ def test_implicit_texels_follow_the_decoded_triangle_order(page: Any, server: st
     assert "3 triangles, more than the 1×2 atlas" in got["tooMany"]
 
 
+@pytest.mark.parametrize("patch", [2, 3])
+def test_implicit_patches_get_the_corners_the_encoder_wrote(
+    page: Any, server: str, patch: int
+) -> None:
+    from nerfhub.offline.encode.layout import implicit_uvs
+
+    open_viewer(page, server, "scene=small&view=test:0&bench=off")
+    n, width, height = 7, 16, 12
+    got = page.evaluate(
+        """async ([n, w, h, k]) => {
+          const THREE = await import('three');
+          const { implicitTexels } = await import('/client/src/loader.js');
+          const g = new THREE.BufferGeometry();
+          g.setAttribute('position', new THREE.BufferAttribute(new Float32Array(9 * n), 3));
+          const uv = Array.from(implicitTexels(g, w, h, k).getAttribute('uv').array);
+          let tooMany = null;
+          try { implicitTexels(g, k + 1, k, k); } catch (e) { tooMany = e.message; }
+          return { uv, tooMany };
+        }""",
+        [n, width, height, patch],
+    )
+    want = implicit_uvs(n, width, height, patch).reshape(-1)
+    np.testing.assert_allclose(got["uv"], want, atol=1e-7)
+    assert f"with {patch}×{patch}-texel patches" in got["tooMany"]
+
+
 def test_progress_updates_are_spaced_out(page: Any, server: str) -> None:
     open_viewer(page, server, "scene=small&view=test:0&bench=off")
     cases = page.evaluate(

@@ -1,5 +1,5 @@
 """Implicit texel addressing (``qt`` 0, offline/encode/layout.py): a geometry blob without texture
-coordinates whose decoded triangle k samples texel k of an atlas written in that order."""
+coordinates whose decoded triangle k takes patch slot k of an atlas written in that order."""
 
 from __future__ import annotations
 
@@ -20,8 +20,9 @@ from nerfhub.offline.encode.layout import (
     decode_positions,
     draco_order,
     encode_positions,
-    face_texels,
+    face_slots,
     implicit_atlas,
+    implicit_coders,
 )
 from nerfhub.offline.render.metrics import psnr
 from nerfhub.offline.render.reference import SceneRenderer
@@ -33,11 +34,11 @@ from tests.offline.encode.test_encoders import sphere_mesh
 from tests.offline.scenes import head_on_camera
 
 
-def one_texel_scene(seed: int = 0) -> Representation:
-    """A cube-sphere with one texel per triangle (as every preset bakes) and random
-    features: any texel given to the wrong triangle shows."""
+def one_texel_scene(seed: int = 0, patch: int = 1) -> Representation:
+    """A cube-sphere with ``patch``-texel patches (1: one texel per triangle) and random
+    features: any texel given to the wrong triangle, or turned within it, shows."""
     sphere = sphere_mesh(n=6)
-    tm = texel_atlas(sphere.vertices, sphere.faces, cell=1)
+    tm = texel_atlas(sphere.vertices, sphere.faces, patch=patch)
     rng = np.random.default_rng(seed)
     f = rng.integers(1, 256, (tm.atlas_height, tm.atlas_width, 8), dtype=np.uint8)
     atlas = FeatureAtlas(feat0=f[..., :4].copy(), feat1=f[..., 4:].copy())
@@ -46,6 +47,7 @@ def one_texel_scene(seed: int = 0) -> Representation:
         mesh=tm.mesh,
         atlas=atlas,
         mlp=SlimmableMLP(MLPWeights.random(16, seed=1), (16,)),
+        patch=patch,
     )
 
 
@@ -58,8 +60,10 @@ def client_view(rep: Representation, knobs: Knobs) -> Representation:
     """What a browser decodes from the variant's bytes (the atlas size gives qt 0's UVs)."""
     blobs = encode_variant(rep, knobs)
     atlas = FeatureAtlas(decode_png(blobs["feat0"]), decode_png(blobs["feat1"]))
-    mesh = decode_geometry(blobs["geometry"], (atlas.width, atlas.height))
-    return Representation(scene_type=rep.scene_type, mesh=mesh, atlas=atlas, mlp=rep.mlp)
+    mesh = decode_geometry(blobs["geometry"], (atlas.width, atlas.height), rep.patch)
+    return Representation(
+        scene_type=rep.scene_type, mesh=mesh, atlas=atlas, mlp=rep.mlp, patch=rep.patch
+    )
 
 
 def test_qt_0_is_a_knob_value_beyond_table_1() -> None:
@@ -110,13 +114,35 @@ def test_implicit_geometry_is_smaller_at_every_qp() -> None:
         assert len(encode_geometry(rep.mesh, qp, 0, 6)) < len(encode_geometry(rep.mesh, qp, 10, 6))
 
 
-def test_qt_0_needs_the_atlas_size_and_one_texel_per_triangle() -> None:
+def test_qt_0_needs_the_atlas_size_and_a_patch_layout() -> None:
     rep = one_texel_scene()
     data = encode_geometry(rep.mesh, 11, 0, 6)
     with pytest.raises(InputError, match="atlas size"):
         decode_geometry(data)
     assert decode_geometry(data, (rep.atlas.width, rep.atlas.height)).n_faces == rep.mesh.n_faces
-    sphere = sphere_mesh(n=3)
-    cells = texel_atlas(sphere.vertices, sphere.faces, cell=2)
-    with pytest.raises(InputError, match="one texel per triangle"):
-        face_texels(cells.mesh, cells.atlas_width, cells.atlas_height)
+    # UVs of no patch layout (the atlas read as another patch size) are refused
+    patched = one_texel_scene(patch=3)
+    with pytest.raises(InputError, match="patch layout"):
+        face_slots(patched.mesh, patched.atlas.width, patched.atlas.height, 2)
+    np.testing.assert_array_equal(
+        face_slots(patched.mesh, patched.atlas.width, patched.atlas.height, 3),
+        np.arange(patched.mesh.n_faces),
+    )
+
+
+@pytest.mark.parametrize("patch", [2, 4])
+def test_patches_address_implicitly_with_the_sequential_coder(patch: int) -> None:
+    rep = one_texel_scene(seed=3, patch=patch)
+    assert implicit_coders(patch) == (0,)
+    reference = render(rep)
+    k = Knobs(16, 8, 10, 0, 9, 14, 0, 0)
+    seen = client_view(rep, k)
+    assert psnr(render(seen), reference) >= 45.0  # only the positions are quantized
+    assert psnr(render(decoded_representation(rep, k)), render(seen)) >= 50.0
+    # the geometry is the smaller for it, as with one texel per triangle
+    assert len(encode_variant(rep, k)["geometry"]) < len(
+        encode_variant(rep, Knobs(16, 8, 10, 0, 9, 14, 12, 0))["geometry"]
+    )
+    # the edgebreaker starts triangles at other corners: refused, not scrambled
+    with pytest.raises(InputError, match="sequential coder"):
+        encode_variant(rep, Knobs(16, 8, 10, 0, 9, 14, 0, 6))

@@ -303,7 +303,7 @@ def test_prefetched_texture_sizes_are_the_one_by_one_ones(
     knobs = [row_knobs(16, r) for r in rows]
     fast = VariantCosts(model, Memo(tmp_path / "a"))
     slow = VariantCosts(model, Memo(tmp_path / "b"))
-    implicit = [k for k in knobs if k.implicit][:2] if fast.implicit_supported else []
+    implicit = [k for k in knobs if k.implicit and fast.allows(k)][:2]
     knobs = [k for k in knobs if not k.implicit] + implicit
     assert fast.prefetch_textures(knobs + knobs[:3]) == len({texture_key(k) for k in knobs})
     assert fast.prefetch_textures(knobs) == 0  # all in the memo now
@@ -370,9 +370,11 @@ def test_published_parts_encoded_in_threads_are_the_one_by_one_ones(
 ) -> None:
     from nerfhub.offline.publish.publisher import _PartWriter
 
+    coders = VariantCosts(model, Memo(tmp_path / "m")).implicit_coders
     knobs = [
-        Knobs(16, 4, 5, 1, 6, 11, 0, 3),  # implicit texels: the atlas follows Draco's order
-        Knobs(16, 4, 5, 1, 6, 11, 0, 0),  # the same texture knobs, the other coder
+        # implicit texels: the atlas follows Draco's order of these very geometry bytes
+        Knobs(16, 4, 5, 1, 6, 11, 0, 3 if 1 in coders else 0),
+        Knobs(16, 4, 5, 1, 6, 12, 0, 0),  # the same texture knobs, another geometry
         Knobs(32, 6, 10, 0, 9, 12, 13, 1),
         Knobs(32, 6, 10, 0, 9, 12, 13, 1),
     ]

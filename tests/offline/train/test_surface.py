@@ -13,10 +13,10 @@ from nerfhub.offline.render.raster import rasterize
 from nerfhub.offline.render.reference import SceneRenderer
 from nerfhub.offline.scene.atlas import FeatureAtlas
 from nerfhub.offline.scene.mlp import MLPWeights
+from nerfhub.offline.scene.patches import atlas_shape
 from nerfhub.offline.train.space import SceneSpace
 from nerfhub.offline.train.surface import (
     TexelMesh,
-    atlas_size,
     build_surface,
     extract_surface,
     face_centroids,
@@ -231,8 +231,8 @@ def test_bad_supersample_raises(sphere: tuple[np.ndarray, np.ndarray]) -> None:
     ("n_faces", "size"),
     [(1, (4, 4)), (16, (4, 4)), (17, (8, 4)), (100, (12, 12)), (5516, (76, 76))],
 )
-def test_atlas_size(n_faces: int, size: tuple[int, int]) -> None:
-    assert atlas_size(n_faces) == size
+def test_one_texel_atlas_size(n_faces: int, size: tuple[int, int]) -> None:
+    assert atlas_shape(n_faces, 1) == size
 
 
 def test_texel_atlas_gives_each_triangle_its_own_texel(
@@ -254,7 +254,7 @@ def test_texel_atlas_gives_each_triangle_its_own_texel(
     col = np.floor(uv[:, 0, 0] * wa).astype(int)
     row = np.floor((1.0 - uv[:, 0, 1]) * ha).astype(int)
     texel = row * wa + col
-    np.testing.assert_array_equal(texel, tm.texel_of_face())
+    np.testing.assert_array_equal(texel, tm.texels_of_faces()[:, 0])
     assert len(np.unique(texel)) == n
     assert tm.used.shape == (ha, wa)
     assert tm.used.sum() == n
@@ -307,7 +307,7 @@ def test_build_surface_renders_the_sphere_silhouette() -> None:
     # every covered sample reads the texel of the triangle that won it
     frags = rasterize(tm.mesh, cam.scaled(2), tm.used)
     hit = frags.face >= 0
-    np.testing.assert_array_equal(frags.texel[hit], tm.texel_of_face()[frags.face[hit]])
+    np.testing.assert_array_equal(frags.texel[hit], tm.texels_of_faces()[:, 0][frags.face[hit]])
 
 
 def test_build_surface_without_a_seen_triangle_raises() -> None:
@@ -332,39 +332,56 @@ def test_texel_neighbours_pair_the_triangles_sharing_an_edge() -> None:
     assert sorted(map(tuple, np.sort(pairs, axis=1).tolist())) == [(0, 1)]
 
 
-def test_two_by_two_cells_map_each_corner_to_its_own_texel() -> None:
+@pytest.mark.parametrize("patch", [2, 3, 5])
+def test_patches_give_each_triangle_its_own_texels_and_neighbours(patch: int) -> None:
     from nerfhub.offline.data.camera import Camera, look_at
     from nerfhub.offline.render.reference import SceneRenderer
     from nerfhub.offline.scene.atlas import FeatureAtlas
     from nerfhub.offline.scene.mlp import MLPWeights
+    from nerfhub.offline.scene.patches import texels_per_triangle
     from nerfhub.offline.train.surface import texel_neighbours
 
     verts = np.array([[-1, -1, 0], [1, -1, 0], [-1, 1, 0], [1, 1, 0]], np.float32)
     faces = np.array([[0, 1, 2], [1, 3, 2]])
-    surface = texel_atlas(verts, faces, cell=2)
-    assert surface.cell == 2
+    surface = texel_atlas(verts, faces, patch=patch)
+    assert surface.patch == patch
     texels = surface.texels_of_faces()
-    assert texels.shape == (2, 4)
-    assert len(np.unique(texels)) == 8
-    assert surface.used.sum() == 8
-    # each triangle's three UVs point at the centres of its corner texels
-    uv = surface.mesh.uvs.reshape(2, 3, 2)
-    col = np.floor(uv[..., 0] * surface.atlas_width).astype(int)
-    row = np.floor((1 - uv[..., 1]) * surface.atlas_height).astype(int)
-    np.testing.assert_array_equal(row * surface.atlas_width + col, texels[:, :3])
-    # rendering head-on never samples a spare texel
+    n = texels_per_triangle(patch)
+    assert texels.shape == (2, n)
+    assert len(np.unique(texels)) == 2 * n
+    assert surface.used.sum() == 2 * n
+    # rendering head-on samples every texel of both patches and nothing else
     feats = np.zeros((surface.atlas_height, surface.atlas_width, 8))
     atlas = FeatureAtlas.from_float(feats, surface.used)
     cam = Camera(
-        32, 32, 16, 16, 16, 16, look_at(np.array([0, 0, 2.0]), np.zeros(3), np.array([0, 1.0, 0]))
+        64, 64, 32, 32, 32, 32, look_at(np.array([0, 0, 2.0]), np.zeros(3), np.array([0, 1.0, 0]))
     )
-    seen = SceneRenderer(surface.mesh, atlas, MLPWeights.random(16)).fragments(cam).texel
-    assert set(np.unique(seen[seen >= 0])) <= set(texels[:, :3].reshape(-1).tolist())
-    pairs = np.sort(texel_neighbours(surface), axis=1)
-    # across the shared edge (vertices 1 and 2): corner texels at those vertices are paired
-    assert (min(texels[0, 1], texels[1, 0]), max(texels[0, 1], texels[1, 0])) in set(
-        map(tuple, pairs.tolist())
-    )
+    frags = SceneRenderer(surface.mesh, atlas, MLPWeights.random(16)).fragments(cam)
+    for t in (0, 1):
+        seen = frags.texel[frags.face == t]
+        assert set(np.unique(seen).tolist()) == set(texels[t].tolist())
+    pairs = set(map(tuple, np.sort(texel_neighbours(surface), axis=1).tolist()))
+    # within a patch: side by side; across the shared edge (vertices 1 and 2): the texels
+    # both triangles sample at the same point of it
+    assert (min(texels[0, 0], texels[0, 1]), max(texels[0, 0], texels[0, 1])) in pairs
+    t = 0.5 / patch  # where along the edge the pairs are taken
+    a = int(surface.layout.texel_at(np.array([0]), np.array([[0.0, 1 - t, t]]))[0])
+    b = int(surface.layout.texel_at(np.array([1]), np.array([[1 - t, 0.0, t]]))[0])
+    assert a != b
+    assert (min(a, b), max(a, b)) in pairs
+    assert all(x != y for x, y in pairs)
+
+
+def test_the_patch_follows_the_texel_density() -> None:
+    from nerfhub.offline.train.surface import choose_patch
+
+    areas = np.array([0.0, 2.0, 2.0, 2.0, 50.0])  # px² in each triangle's best view
+    assert choose_patch(areas, 1.0) == 3  # legs of √(2·2) = 2 texels: K = 2 + 3/4 → 3
+    assert choose_patch(areas, 0.25) == 1
+    assert choose_patch(areas, 2.0) == 5
+    assert choose_patch(np.zeros(3), 1.0) == 1
+    with pytest.raises(InputError, match="texel_density"):
+        choose_patch(areas, 0.0)
 
 
 def test_forward_scenes_get_a_far_backdrop_behind_everything() -> None:
