@@ -30,6 +30,10 @@ from nerfhub.offline.train.presets import TrainConfig
 
 #: the scene name of the built-in scene
 BUILTIN = "builtin"
+#: the built-in scene as the demo renders it: 200×200 views, so the ``tiny`` preset trains
+#: texel patches fine enough for the viewer's 800×800 canvas at the demo's few minutes
+#: (docs/results/training.md § The demo's scene)
+DEMO_SCENE = BuiltinSceneConfig(size=200)
 
 
 def demo_scene_name(data: Path | None) -> str:
@@ -82,7 +86,7 @@ def build_demo(
     scene_dir = demo.scene_dir
     if demo.data is None and not (scene_dir / "transforms_train.json").exists():
         log(f"building the built-in scene into {scene_dir} ...")
-        write_builtin_scene(scene_dir, BuiltinSceneConfig(), progress=render_progress)
+        write_builtin_scene(scene_dir, DEMO_SCENE, progress=render_progress)
     elif demo.data is None:
         log(f"the built-in scene is already built in {scene_dir}")
     log(format_info(describe(load_dataset(scene_dir, load_images=False))))

@@ -63,6 +63,7 @@ from nerfhub.offline.train.stages import (
     sync_work,
 )
 from nerfhub.offline.train.surface import texel_neighbours
+from nerfhub.offline.train.stage_scores import stage_scores
 from nerfhub.offline.train.texels import TexelTrainResult, train_texels
 
 EVAL_EVERY = 8  # issue #3 scores every 8th test view of synthetic scenes; LLFF's test
@@ -302,6 +303,17 @@ def train_scene(
         test = load_dataset(data_dir, splits=("test",), downscale=factor)
         every = EVAL_EVERY if ds.scene_type == "synthetic" else 1
         report["eval"] = {"model": evaluate(model, test, texels.widths, every)}
+        split = test.split("test")
+        assert split.images is not None
+        picked = range(0, len(split.frames), every)
+        report["eval"]["stages"] = stage_scores(
+            field,
+            surface,
+            init,
+            [split.frames[k].camera for k in picked],
+            [split.images[k] for k in picked],
+            config.supersample,
+        )
         if baseline is not None:
             report["eval"]["baseline"] = evaluate(baseline, test, baseline.widths, every)
     timings["eval_s"] = time.perf_counter() - t
@@ -312,12 +324,21 @@ def train_scene(
 def format_report(report: dict[str, Any]) -> str:
     lines = [
         f"scene {report['dataset']} ({report['scene_type']}, preset {report['preset']})",
-        f"  triangles {report['triangles']}, atlas {report['atlas'][0]}x{report['atlas'][1]}",
+        f"  triangles {report['triangles']}, atlas {report['atlas'][0]}x{report['atlas'][1]}, "
+        f"{report.get('patch', 1)}-texel patches",
     ]
     for name, value in report["timings"].items():
         lines.append(f"  {name:<14} {value:8.1f}")
     lines.append(f"  peak memory    {report['peak_memory_gb']:8.2f} GB")
+    stages = report.get("eval", {}).get("stages")
+    if stages:
+        lines.append(
+            f"  field volume render PSNR {stages['field_psnr_db']:6.2f} dB, mesh with the "
+            f"field's colours {stages['bake_psnr_db']:6.2f} dB ({stages['views']} test views)"
+        )
     for model, scores in report.get("eval", {}).items():
+        if model == "stages":
+            continue
         for w, s in scores.items():
             if w != "views" and not math.isnan(s["psnr_db"]):
                 lines.append(

@@ -61,7 +61,14 @@ def test_writes_model_baseline_and_report(trained: Path) -> None:
     assert model.mesh.n_faces == report["triangles"] > 100
     assert {f.split for f in model.frames} == {"train", "val", "test"}
     assert report["peak_memory_gb"] > 0
-    assert set(report["eval"]) == {"model", "baseline"}
+    assert set(report["eval"]) == {"model", "baseline", "stages"}
+    # stage by stage: the field's own render and the mesh in its colours, on the test views
+    stages = report["eval"]["stages"]
+    assert stages["views"] == report["eval"]["model"]["views"]
+    assert 10.0 < stages["bake_psnr_db"] < 60.0
+    assert 10.0 < stages["field_psnr_db"] < 60.0
+    assert report["patch"] == model.patch >= 1
+    assert model.atlas.width == report["atlas"][0]
 
 
 def test_every_width_renders_the_scene_above_a_floor(trained: Path, data: Path) -> None:
