@@ -54,6 +54,7 @@ from nerfhub.offline.train.jobs import parallel_jobs
 from nerfhub.offline.train.presets import TrainConfig
 from nerfhub.offline.train.smf import finetune_smf
 from nerfhub.offline.train.space import space_for
+from nerfhub.offline.train.stage_scores import stage_scores
 from nerfhub.offline.train.stages import (
     initial_logits,
     stage_field,
@@ -63,7 +64,6 @@ from nerfhub.offline.train.stages import (
     sync_work,
 )
 from nerfhub.offline.train.surface import texel_neighbours
-from nerfhub.offline.train.stage_scores import stage_scores
 from nerfhub.offline.train.texels import TexelTrainResult, train_texels
 
 EVAL_EVERY = 8  # issue #3 scores every 8th test view of synthetic scenes; LLFF's test
