@@ -122,7 +122,8 @@ def train_scene(
     out = Path(out_dir)
     work = out / "work"
     report_path = out / "train_report.json"
-    fingerprints = stage_fingerprints(Path(data_dir), config)
+    header = load_dataset(data_dir, load_images=False)
+    fingerprints = stage_fingerprints(Path(data_dir), config, header.scene_type)
     if restart and out.exists():
         shutil.rmtree(work, ignore_errors=True)
         report_path.unlink(missing_ok=True)
@@ -135,7 +136,6 @@ def train_scene(
     t0 = time.perf_counter()
     timings: dict[str, float] = {}
 
-    header = load_dataset(data_dir, load_images=False)
     factor = downscale_for(header, config)
     target = config.synthetic_width if header.scene_type == "synthetic" else config.forward_width
     if target is not None and target > header.width:

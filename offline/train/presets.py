@@ -60,6 +60,8 @@ class TrainConfig:
     #: rays are pulled towards opacity 1. The presets set 0.03 here and 3.0 for synthetic
     #: scenes, the best of the weights compared in docs/training.md § Stages
     forward_mask_weight: float | None = None
+    #: ``field.resolution`` for forward-facing scenes (None: ``field.resolution``)
+    forward_resolution: int | None = None
     #: cameras midway between neighbouring training cameras of a forward-facing scene
     #: (``pseudo.midway_cameras``): the triangles they see survive visibility culling and
     #: the field's render of them joins texel training as extra targets (0: none)
@@ -120,6 +122,13 @@ class TrainConfig:
         if self.forward_fine_steps is not None and self.forward_fine_steps < 1:
             raise InputError(
                 f"forward_fine_steps must be >= 1 or None, got {self.forward_fine_steps}"
+            )
+        if self.forward_resolution is not None and not (
+            self.field.coarse_resolution <= self.forward_resolution <= 1024
+        ):
+            raise InputError(
+                f"forward_resolution must be in [field.coarse_resolution, 1024] or None, got "
+                f"{self.forward_resolution}"
             )
         for name in ("synthetic_width", "forward_width"):
             v = getattr(self, name)

@@ -47,18 +47,17 @@ _ARTIFACTS = {
 }
 
 
-def stage_fingerprints(data_dir: Path, config: TrainConfig) -> dict[str, Any]:
-    """What each stage's result depends on: its own settings and every earlier stage's."""
+def stage_fingerprints(data_dir: Path, config: TrainConfig, scene_type: str) -> dict[str, Any]:
+    """What each stage's result depends on: its own settings and every earlier stage's, as
+    they apply to a scene of ``scene_type`` (a forward-only setting does not retrain a
+    synthetic scene, nor the other way round)."""
+    forward = scene_type == "forward"
     field = {
         "data": str(Path(data_dir).resolve()),
-        "synthetic_width": config.synthetic_width,
-        "forward_width": config.forward_width,
-        "forward_step_voxels": config.forward_step_voxels,
-        "forward_fine_steps": config.forward_fine_steps,
-        "forward_tv_weight": config.forward_tv_weight,
-        "forward_mask_weight": config.forward_mask_weight,
-        "synthetic_box": config.synthetic_box,
-        "field": asdict(config.field),
+        "scene_type": scene_type,
+        "width": config.forward_width if forward else config.synthetic_width,
+        "synthetic_box": None if forward else config.synthetic_box,
+        "field": asdict(field_config(config, scene_type)),
     }
     surface = {
         **field,
@@ -66,7 +65,7 @@ def stage_fingerprints(data_dir: Path, config: TrainConfig) -> dict[str, Any]:
         "supersample": config.supersample,
         "texel_density": config.texel_density,
         "patch": config.patch,
-        "forward_pseudo_views": config.forward_pseudo_views,
+        "forward_pseudo_views": config.forward_pseudo_views if forward else 0,
         "surface_method": 6,  # bump when the extraction itself changes (cached surfaces)
     }
     texels = {**surface, "texels": asdict(config.texels)}
@@ -98,7 +97,8 @@ def sync_work(work: Path, fingerprints: dict[str, Any], log: Callable[[str], Non
 
 def field_config(config: TrainConfig, scene_type: str) -> FieldConfig:
     """The field stage's settings for a scene type (``TrainConfig.forward_step_voxels``,
-    ``forward_fine_steps``, ``forward_tv_weight``, ``forward_mask_weight``)."""
+    ``forward_fine_steps``, ``forward_tv_weight``, ``forward_mask_weight``,
+    ``forward_resolution``)."""
     field = config.field
     if scene_type != "forward":
         return field
@@ -110,6 +110,8 @@ def field_config(config: TrainConfig, scene_type: str) -> FieldConfig:
         field = replace(field, tv_weight=config.forward_tv_weight)
     if config.forward_mask_weight is not None:
         field = replace(field, mask_weight=config.forward_mask_weight)
+    if config.forward_resolution is not None:
+        field = replace(field, resolution=config.forward_resolution)
     return field
 
 

@@ -20,8 +20,25 @@ def test_every_preset_is_valid_and_named(name: str) -> None:
 
 def test_default_preset_uses_the_issue_resolutions() -> None:
     cfg = preset("default")
-    assert (cfg.synthetic_width, cfg.forward_width) == (200, 252)
+    assert (cfg.synthetic_width, cfg.forward_width) == (400, 504)
     assert preset("paper").synthetic_width == 800
+
+
+def test_a_setting_of_the_other_scene_type_keeps_the_field() -> None:
+    from nerfhub.offline.train.stages import field_config, stage_fingerprints
+
+    cfg = preset("default")
+    changed = parse_override(parse_override(cfg, "forward_width=252"), "forward_resolution=96")
+    assert field_config(changed, "forward").resolution == 96
+    assert field_config(changed, "synthetic").resolution == cfg.field.resolution
+    synthetic = [stage_fingerprints(Path("x"), c, "synthetic") for c in (cfg, changed)]
+    assert synthetic[0] == synthetic[1]
+    forward = [stage_fingerprints(Path("x"), c, "forward") for c in (cfg, changed)]
+    assert forward[0]["field"] != forward[1]["field"]
+    wider = parse_override(cfg, "synthetic_width=200")
+    assert stage_fingerprints(Path("x"), wider, "forward") == forward[0]
+    with pytest.raises(InputError, match="forward_resolution"):
+        parse_override(cfg, "forward_resolution=4").validate()
 
 
 def test_forward_scenes_sample_their_field_a_voxel_apart() -> None:
@@ -37,7 +54,11 @@ def test_forward_scenes_sample_their_field_a_voxel_apart() -> None:
     off = parse_override(cfg, "forward_step_voxels=none")
     assert field_config(off, "forward").step_voxels == cfg.field.step_voxels
     # a changed spacing retrains the field (and so every later stage)
-    fp, fp_off = stage_fingerprints(Path("x"), cfg), stage_fingerprints(Path("x"), off)
+    off = parse_override(cfg, "forward_step_voxels=0.5")
+    fp, fp_off = (
+        stage_fingerprints(Path("x"), cfg, "forward"),
+        stage_fingerprints(Path("x"), off, "forward"),
+    )
     assert fp["field"] != fp_off["field"]
     with pytest.raises(InputError, match="forward_step_voxels"):
         parse_override(cfg, "forward_step_voxels=0").validate()
@@ -52,7 +73,10 @@ def test_forward_scenes_train_a_shorter_fine_phase() -> None:
     assert field_config(preset("tiny"), "forward").fine_steps == preset("tiny").field.fine_steps
     off = parse_override(cfg, "forward_fine_steps=none")
     assert field_config(off, "forward").fine_steps == 2000
-    fp, fp_off = stage_fingerprints(Path("x"), cfg), stage_fingerprints(Path("x"), off)
+    fp, fp_off = (
+        stage_fingerprints(Path("x"), cfg, "forward"),
+        stage_fingerprints(Path("x"), off, "forward"),
+    )
     assert fp["field"] != fp_off["field"]
     with pytest.raises(InputError, match="forward_fine_steps"):
         parse_override(cfg, "forward_fine_steps=0").validate()
@@ -68,7 +92,10 @@ def test_synthetic_fields_train_without_tv_and_forward_ones_keep_it() -> None:
     assert field_config(tiny, "forward").tv_weight == field_config(tiny, "synthetic").tv_weight
     on = parse_override(cfg, "forward_tv_weight=none")
     assert field_config(on, "forward").tv_weight == 0.0
-    fp, fp_on = stage_fingerprints(Path("x"), cfg), stage_fingerprints(Path("x"), on)
+    fp, fp_on = (
+        stage_fingerprints(Path("x"), cfg, "forward"),
+        stage_fingerprints(Path("x"), on, "forward"),
+    )
     assert fp["field"] != fp_on["field"]
     with pytest.raises(InputError, match="forward_tv_weight"):
         parse_override(cfg, "forward_tv_weight=-1").validate()
@@ -87,7 +114,8 @@ def test_every_preset_trains_the_opacity_synthetic_scenes_harder() -> None:
     same = parse_override(cfg, "forward_mask_weight=none")
     assert field_config(same, "forward").mask_weight == 3.0
     assert (
-        stage_fingerprints(Path("x"), cfg)["field"] != stage_fingerprints(Path("x"), same)["field"]
+        stage_fingerprints(Path("x"), cfg, "forward")["field"]
+        != stage_fingerprints(Path("x"), same, "forward")["field"]
     )
     with pytest.raises(InputError, match="forward_mask_weight"):
         parse_override(cfg, "forward_mask_weight=-1").validate()
@@ -136,7 +164,10 @@ def test_forward_scenes_get_pseudo_views_between_their_photographs() -> None:
     assert cfg.forward_pseudo_views == 32
     assert preset("paper").forward_pseudo_views == 32
     off = parse_override(cfg, "forward_pseudo_views=0")
-    prints, off_prints = stage_fingerprints(Path("x"), cfg), stage_fingerprints(Path("x"), off)
+    prints, off_prints = (
+        stage_fingerprints(Path("x"), cfg, "forward"),
+        stage_fingerprints(Path("x"), off, "forward"),
+    )
     assert prints["field"] == off_prints["field"]  # the field is reused
     assert prints["surface"] != off_prints["surface"]  # the culling and the targets are not
     with pytest.raises(InputError, match="forward_pseudo_views"):

@@ -402,3 +402,16 @@ def test_forward_scenes_get_a_far_backdrop_behind_everything() -> None:
     for axis in (0, 1):
         np.testing.assert_allclose(ndc[:, axis].max(), BACKDROP_SPAN * space.hi[axis], atol=1e-5)
         np.testing.assert_allclose(ndc[:, axis].min(), BACKDROP_SPAN * space.lo[axis], atol=1e-5)
+
+
+def test_patches_beyond_the_texture_limit_stop_with_the_largest_that_fits() -> None:
+    from nerfhub.offline.scene.patches import PatchError, largest_patch
+
+    rng = np.random.default_rng(0)
+    n = 200_000
+    verts = rng.standard_normal((3 * n, 3)).astype(np.float32)
+    faces = np.arange(3 * n).reshape(n, 3)
+    best = largest_patch(n)
+    with pytest.raises(PatchError, match=f"the largest that fits is {best}"):
+        texel_atlas(verts, faces, patch=best + 1)
+    assert texel_atlas(verts[:30], faces[:10], patch=best + 1).patch == best + 1
