@@ -297,11 +297,24 @@ export function decodeGeometry(buffer) {
  * share a block of patch rows x (patch + 1) columns, blocks row by row; the even triangle's
  * corners are (a, a), (a + L, a), (a, a + L) in block texels (x right, y down), with
  * a = 1/4, L = patch - 3/4 (a = 1/2, L = 0 for one texel per triangle: texel k), the odd
- * one's reflected through the block centre. Vertex i of a triangle gets corner i, so a
- * point's texel follows from the triangle's index and its barycentrics. Returns the
+ * one's reflected through the block centre. Vertex i of a triangle, counted from its
+ * smallest index, gets corner i, so a point's texel follows from the triangle's index and
+ * its barycentrics. Returns the
  * geometry unshared (three vertices per triangle, in the decoder's order) with those UVs.
  */
 export function implicitTexels(geometry, width, height, patch = 1) {
+  if (geometry.index) {
+    // every triangle starts at its smallest index (orientation kept): the corner its
+    // patch's first corner goes to (docs/formats.md, the encoder's canonical_faces)
+    const idx = geometry.index.array;
+    const turned = new Uint32Array(idx.length);
+    for (let t = 0; t < idx.length; t += 3) {
+      const a = idx[t], b = idx[t + 1], c = idx[t + 2];
+      const r = a <= b && a <= c ? 0 : (b <= c ? 1 : 2);
+      turned[t] = idx[t + r]; turned[t + 1] = idx[t + (r + 1) % 3]; turned[t + 2] = idx[t + (r + 2) % 3];
+    }
+    geometry.setIndex(new BufferAttribute(turned, 1));
+  }
   const g = geometry.index ? geometry.toNonIndexed() : geometry;
   const n = g.getAttribute('position').count;
   const faces = Math.floor(n / 3);

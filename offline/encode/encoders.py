@@ -45,14 +45,16 @@ from PIL import Image, UnidentifiedImageError
 from nerfhub.cache.knobs import IMPLICIT_QT, Knobs, check_knob
 from nerfhub.errors import InputError
 from nerfhub.offline.encode.layout import (
+    client_geometry,
     coder,
+    draco_match,
     draco_mesh,
-    draco_order,
     encode_positions,
     implicit_atlas,
     implicit_coders,
     implicit_mesh,
     quantized_original,
+    remapped_atlas,
 )
 from nerfhub.offline.scene.atlas import FeatureAtlas, truncate_bits
 from nerfhub.offline.scene.mesh import Mesh
@@ -185,11 +187,11 @@ def layout_atlas(rep: Representation, layout: int, geometry: bytes | None = None
         return rep.atlas
     if layout not in implicit_coders(rep.patch):
         raise InputError(
-            f"implicit texel addressing (qt 0) of {rep.patch}×{rep.patch}-texel patches needs "
-            "Draco's sequential coder (draco_cl 0): the edgebreaker moves triangles' corners"
+            f"implicit texel addressing (qt 0) of {rep.patch}×{rep.patch}-texel patches uses "
+            "Draco's edgebreaker coder (draco_cl 1-6), not the sequential one (draco_cl 0)"
         )
-    order = draco_order(rep.mesh, layout, geometry)
-    return implicit_atlas(rep.atlas, rep.mesh, order, rep.patch)
+    order, turn = draco_match(rep.mesh, layout, geometry)
+    return implicit_atlas(rep.atlas, rep.mesh, order, rep.patch, turn)
 
 
 # -- geometry: Draco --------------------------------------------------------------------
@@ -287,7 +289,9 @@ def quantized_mesh(mesh: Mesh, qp: int, qt: int) -> Mesh:
     (``draco_dequantized``: equal, value for value, to decoding a level-0 encode, which it
     replaces, so profiling renders a geometry without a codec round trip).
     For ``qt`` 0: the decoded positions in the original triangle order with the original
-    UVs, which renders as the decoder's mesh on its atlas (``layout.quantized_original``)."""
+    UVs, which renders as the decoder's mesh on its atlas (``layout.quantized_original``)
+    with one texel per triangle; patches of ``K > 1`` render through
+    ``layout.client_geometry`` instead (``decoded_representation``)."""
     qp, qt = check_knob("qp", qp), check_knob("qt", qt)
     if qt == IMPLICIT_QT:
         return quantized_original(mesh, qp)
@@ -370,6 +374,13 @@ def decoded_representation(rep: Representation, knobs: Knobs) -> Representation:
     Render with ``SceneRenderer.for_variant(dec, width=knobs.width, bits=knobs.bd)``:
     truncating an already truncated atlas changes nothing."""
     check_width(knobs, rep.widths)
+    if knobs.implicit and rep.patch > 1:  # turned triangles resample: the client's own view
+        mesh, sources = client_geometry(
+            rep.mesh, rep.atlas.width, rep.atlas.height, rep.patch, knobs.qp
+        )
+        return dataclasses.replace(
+            rep, mesh=mesh, atlas=at_bits(remapped_atlas(rep.atlas, sources), knobs.bd)
+        )
     return dataclasses.replace(
         rep, mesh=quantized_mesh(rep.mesh, knobs.qp, knobs.qt), atlas=at_bits(rep.atlas, knobs.bd)
     )

@@ -19,10 +19,17 @@ decoding the geometry and matching every decoded triangle to the one it came fro
 (``draco_order``). Draco's order depends on its coder, not on the quantization: level 0
 (sequential) and levels 1-6 (edgebreaker) give two orders, the same for every ``qp``
 (``tests/offline/encode/test_layout.py`` checks it; the encoder checks it again against the
-very bytes it publishes). The sequential coder also keeps each triangle's first vertex; the
-edgebreaker starts a triangle at any of its three, which moves a patch's corners (a
-rotation no square texel grid maps onto itself), so patches of ``K > 1`` have an implicit
-layout only with the sequential coder (``implicit_coders``).
+very bytes it publishes).
+
+A decoder starts every triangle at its smallest point index (``canonical_faces``), and
+vertex ``i`` from there carries corner ``P_i``. With one texel per triangle the corner
+does not matter. With larger patches it does: a triangle the decoder starts at another
+corner than the trained one sees its patch turned, which maps no square texel grid onto
+itself, so the encoder resamples that triangle's texels (``implicit_sources``). The
+build trains each triangle from the corner the edgebreaker numbers lowest
+(``first_corners``), so most triangles arrive unturned; patches of ``K > 1`` use the
+edgebreaker coder only (``implicit_coders``), and profiling renders what the client draws
+(``client_geometry``).
 """
 
 from __future__ import annotations
@@ -55,10 +62,11 @@ def coder(level: int) -> int:
 
 
 def implicit_coders(patch: int) -> tuple[int, ...]:
-    """The Draco coders whose decoded triangles can address patches of ``patch`` texels
-    implicitly: both with one texel per triangle, only the sequential one (which keeps each
-    triangle's first vertex) for larger patches (module docstring)."""
-    return (0, 1) if int(patch) == 1 else (0,)
+    """The Draco coders ``qt`` 0 uses for patches of ``patch`` texels: both with one texel
+    per triangle (a turned triangle samples the same texel), the edgebreaker alone for
+    larger patches, whose turned triangles resample (module docstring): one coder, so a
+    variant's image depends on (width, bd, qp) alone, as every other variant's."""
+    return (0, 1) if int(patch) == 1 else (1,)
 
 
 def face_slots(mesh: Mesh, width: int, height: int, patch: int) -> I64:
@@ -108,9 +116,9 @@ def implicit_mesh(
     height: int,
     patch: int = 1,
 ) -> Mesh:
-    """A decoder's view of a ``qt 0`` geometry: triangle k of (points, faces) unshared,
-    its corners those of patch slot k."""
-    f = np.asarray(faces, np.int64)
+    """A decoder's view of a ``qt 0`` geometry: triangle k of (points, faces) unshared and
+    turned to start at its smallest point index, its corners those of patch slot k."""
+    f = canonical_faces(faces)
     v = np.asarray(points, np.float32)[f].reshape(-1, 3)
     n = int(f.shape[0])
     return Mesh(
@@ -146,9 +154,19 @@ def draco_mesh(data: bytes) -> Any:
 
 
 def decode_positions(data: bytes) -> tuple[NDArray[np.float32], NDArray[np.int64]]:
-    """(points, faces) of Draco bytes, in the decoder's order."""
+    """(points, faces) of Draco bytes, in the decoder's order, each triangle starting at
+    its smallest point index (``canonical_faces``)."""
     decoded = draco_mesh(data)
-    return np.asarray(decoded.points, np.float32), np.asarray(decoded.faces, np.int64)
+    return np.asarray(decoded.points, np.float32), canonical_faces(decoded.faces)
+
+
+def canonical_faces(faces: NDArray[np.integer]) -> I64:
+    """Each triangle's indices turned (orientation kept) to start at its smallest one: the
+    first corner a decoder gives a triangle's patch (module docstring), which Draco's
+    edgebreaker moves less than its own first corner when the input is turned to it."""
+    f = np.asarray(faces, np.int64).reshape(-1, 3)
+    turn = np.argmin(f, axis=1)
+    return np.take_along_axis(f, (turn[:, None] + np.arange(3)[None]) % 3, axis=1)
 
 
 def match_faces(original: NDArray[np.floating], decoded: NDArray[np.floating]) -> I64:
@@ -212,8 +230,8 @@ def match_faces(original: NDArray[np.floating], decoded: NDArray[np.floating]) -
     return out
 
 
-_ORDERS: OrderedDict[tuple[str, int], tuple[I64, I64]] = OrderedDict()
-_ORDERS_KEPT = 8
+_MATCHES: OrderedDict[tuple[str, int], tuple[I64, I64, I64]] = OrderedDict()
+_MATCHES_KEPT = 8
 
 
 def _mesh_key(mesh: Mesh) -> str:
@@ -223,48 +241,136 @@ def _mesh_key(mesh: Mesh) -> str:
     return h.hexdigest()
 
 
-def draco_order(mesh: Mesh, level: int, data: bytes | None = None) -> I64:
-    """(Fd,) the original triangle of each triangle a decoder of ``mesh`` at Draco
-    ``level`` sees, in its order. Computed once per coder (at qp 14, the closest
-    positions) and kept; with ``data`` (the bytes to publish), their decoded triangles
-    must be the ones that order was computed from, else the order is computed from them."""
+def turns(original: NDArray[np.floating], decoded: NDArray[np.floating]) -> I64:
+    """(Fd,) for matched triangles (Fd, 3, 3) each, ``r`` with decoded vertex ``i`` at
+    original vertex ``(i − r) mod 3`` (the turn of the three closest to the original)."""
+    dec = np.asarray(decoded, np.float64)
+    rolled = np.stack([np.roll(dec, -r, axis=1) for r in range(3)], axis=1)  # (Fd, 3, 3, 3)
+    err = ((rolled - np.asarray(original, np.float64)[:, None]) ** 2).sum(axis=(2, 3))
+    return np.argmin(err, axis=1).astype(np.int64)
+
+
+def draco_match(mesh: Mesh, level: int, data: bytes | None = None) -> tuple[I64, I64]:
+    """``(order, turn)`` of the triangles a decoder of ``mesh`` at Draco ``level`` sees, in
+    its order: the original triangle of each (``match_faces``) and how it is turned
+    (``turns``; after ``canonical_faces``). Computed once per coder (at qp 14, the closest
+    positions) and kept; with ``data`` (the bytes to publish), their decoded triangles must
+    be the ones it was computed from, else it is computed from them."""
     key = (_mesh_key(mesh), coder(level))
-    hit = _ORDERS.get(key)
+    hit = _MATCHES.get(key)
+    original = mesh.vertices[mesh.faces]
     if hit is None:
         points, faces = decode_positions(encode_positions(mesh, 14, level))
-        order = match_faces(mesh.vertices[mesh.faces], points[faces])
-        hit = (order, faces)
-        _ORDERS[key] = hit
-        while len(_ORDERS) > _ORDERS_KEPT:
-            _ORDERS.popitem(last=False)
+        order = match_faces(original, points[faces])
+        hit = (order, turns(original[order], points[faces]), faces)
+        _MATCHES[key] = hit
+        while len(_MATCHES) > _MATCHES_KEPT:
+            _MATCHES.popitem(last=False)
     else:
-        _ORDERS.move_to_end(key)
+        _MATCHES.move_to_end(key)
     if data is not None:
         points, faces = decode_positions(data)
-        if faces.shape != hit[1].shape or not (faces == hit[1]).all():
-            return match_faces(mesh.vertices[mesh.faces], points[faces])
-    return hit[0]
+        if faces.shape != hit[2].shape or not (faces == hit[2]).all():
+            order = match_faces(original, points[faces])
+            return order, turns(original[order], points[faces])
+    return hit[0], hit[1]
 
 
-def implicit_atlas(atlas: FeatureAtlas, mesh: Mesh, order: I64, patch: int = 1) -> FeatureAtlas:
-    """The atlas a ``qt 0`` decoder samples: slot k holds the texels of the slot of
-    original triangle ``order[k]`` (texel j to texel j in ``PatchLayout.local_texels``
-    order, which maps an even half onto an odd one exactly); texels of no decoded triangle
-    are transparent (0)."""
-    w, h = atlas.width, atlas.height
-    src_slots = face_slots(mesh, w, h, patch)[np.asarray(order, np.int64)]
-    n = len(src_slots)
+def draco_order(mesh: Mesh, level: int, data: bytes | None = None) -> I64:
+    """The ``order`` of ``draco_match``."""
+    return draco_match(mesh, level, data)[0]
+
+
+def implicit_sources(
+    mesh: Mesh, width: int, height: int, patch: int, order: I64, turn: I64 | None = None
+) -> I64:
+    """(W·H,) for every texel of the atlas a ``qt 0`` decoder samples, the texel of the
+    trained atlas it holds (−1: no decoded triangle's). Slot k takes the texels of the slot
+    of original triangle ``order[k]``, texel j to texel j in ``PatchLayout.local_texels``
+    order (an even half onto an odd one is the exact reflection). A triangle the decoder
+    sees turned (``turn[k] ≠ 0``, patches of ``K > 1``) takes, for each of its texels, the
+    original's texel at the same point of the triangle (nearest resampling, the only loss
+    implicit addressing has)."""
+    order = np.asarray(order, np.int64)
+    n = len(order)
+    out = np.full(width * height, -1, np.int64)
+    if not n:
+        return out
+    layout = PatchLayout(max(mesh.n_faces, n), patch, width, height)
+    src_slots = face_slots(mesh, width, height, patch)[order]
+    full = layout.texels_of_faces()
+    src = full[src_slots].copy()  # (n, T)
+    if patch > 1 and turn is not None and np.any(turn):
+        bary = layout.texel_barycentrics()  # (T, 3), in the decoded slot's corner order
+        moved = np.flatnonzero(np.asarray(turn) % 3)
+        for r in (1, 2):
+            sel = moved[np.asarray(turn)[moved] % 3 == r]
+            if not len(sel):
+                continue
+            # decoded vertex i is original vertex (i − r) mod 3: its weight moves there
+            b_orig = np.roll(bary, -r, axis=1)
+            faces = np.repeat(src_slots[sel], len(bary))
+            src[sel] = layout.texel_at(faces, np.tile(b_orig, (len(sel), 1))).reshape(
+                len(sel), len(bary)
+            )
+    out[full[:n].reshape(-1)] = src.reshape(-1)
+    return out
+
+
+def implicit_atlas(
+    atlas: FeatureAtlas, mesh: Mesh, order: I64, patch: int = 1, turn: I64 | None = None
+) -> FeatureAtlas:
+    """The atlas a ``qt 0`` decoder samples (``implicit_sources``)."""
+    return remapped_atlas(
+        atlas, implicit_sources(mesh, atlas.width, atlas.height, patch, order, turn)
+    )
+
+
+def remapped_atlas(atlas: FeatureAtlas, sources: NDArray[np.int64]) -> FeatureAtlas:
+    """``atlas`` with texel t taken from texel ``sources[t]``; −1 is transparent (0)."""
     out = []
-    if n:
-        full = PatchLayout(max(mesh.n_faces, n), patch, w, h).texels_of_faces()
-        src = full[src_slots].reshape(-1)
-        dst = full[:n].reshape(-1)
+    used = sources >= 0
     for img in (atlas.feat0, atlas.feat1):
-        flat = np.zeros((w * h, 4), np.uint8)
-        if n:
-            flat[dst] = img.reshape(-1, 4)[src]
-        out.append(flat.reshape(h, w, 4))
+        flat = np.zeros((sources.shape[0], 4), np.uint8)
+        flat[used] = img.reshape(-1, 4)[sources[used]]
+        out.append(flat.reshape(atlas.height, atlas.width, 4))
     return FeatureAtlas(out[0], out[1])
+
+
+def client_geometry(mesh: Mesh, width: int, height: int, patch: int, qp: int) -> tuple[Mesh, I64]:
+    """What a ``qt 0`` client of an edgebreaker geometry at ``qp`` draws: its mesh (decoded
+    positions and order, implicit UVs) and ``implicit_sources`` (each of its texels' trained
+    texel) — the exact client view for profiling patches of ``K > 1``, whose turned
+    triangles resample their texels."""
+    data = encode_positions(mesh, qp, 6)
+    points, faces = decode_positions(data)
+    order, turn = draco_match(mesh, 6, data)
+    client = implicit_mesh(points, faces, width, height, patch)
+    return client, implicit_sources(mesh, width, height, patch, order, turn)
+
+
+def first_corners(vertices: NDArray[np.floating], faces: NDArray[np.integer]) -> I64:
+    """``faces`` turned (orientation kept) so each starts at the corner an edgebreaker
+    decoder numbers lowest (``canonical_faces``): a mesh trained so is decoded unturned
+    for most triangles, so implicit addressing of its patches resamples few."""
+    f = np.asarray(faces, np.int64)
+    n = int(f.shape[0])
+    if not n:
+        return f
+    v = np.asarray(vertices, np.float32)
+    soup = Mesh(
+        v[f].reshape(-1, 3),
+        np.zeros((3 * n, 2), np.float32),
+        np.arange(3 * n, dtype=np.int32).reshape(n, 3),
+    )
+    points, dec = decode_positions(encode_positions(soup, 14, 6))
+    original = soup.vertices[soup.faces]
+    order = match_faces(original, points[dec])
+    turn = np.zeros(n, np.int64)
+    turn[order] = turns(original[order], points[dec])
+    # decoded vertex 0 is original vertex (−r) mod 3: start the original there
+    start = (-turn) % 3
+    return np.take_along_axis(f, (start[:, None] + np.arange(3)[None]) % 3, axis=1)
 
 
 def quantized_original(mesh: Mesh, qp: int) -> Mesh:

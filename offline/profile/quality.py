@@ -140,12 +140,21 @@ class QualityEvaluator:
         self.rasterizations = 0  # meshes rasterized so far (for tests and reports)
 
     # -- pass 1, cached per mesh ------------------------------------------------------------
-    def _mesh(self, geometry: tuple[int, int] | None) -> Mesh:
+    def _mesh(self, geometry: tuple[int, int] | None) -> tuple[Mesh, NDArray[np.int64] | None]:
+        """The mesh a client decodes at ``(QP, QT)`` and, for implicit texels of patches
+        larger than one texel, the trained texel each of its atlas's texels holds
+        (``layout.client_geometry``; None: it samples the trained atlas itself)."""
         if geometry is None:
-            return self.rep.mesh
+            return self.rep.mesh, None
+        qp, qt = geometry
+        if qt == 0 and self.rep.patch > 1:
+            from nerfhub.offline.encode.layout import client_geometry
+
+            atlas = self.rep.atlas
+            return client_geometry(self.rep.mesh, atlas.width, atlas.height, self.rep.patch, qp)
         from nerfhub.offline.encode.encoders import quantized_mesh
 
-        return quantized_mesh(self.rep.mesh, *geometry)
+        return quantized_mesh(self.rep.mesh, qp, qt), None
 
     def gbuffers(self, geometry: tuple[int, int] | None) -> list[_GBuffer]:
         """Pass 1 of every view for the mesh decoded at ``(QP, QT)`` (None: lossless)."""
@@ -155,7 +164,7 @@ class QualityEvaluator:
             return cached
         out = self._load(geometry)
         if out is None:
-            out = self._rasterize(self._mesh(geometry))
+            out = self._rasterize(*self._mesh(geometry))
             self._save(geometry, out)
         self._keep(geometry, out)
         return out
@@ -180,8 +189,10 @@ class QualityEvaluator:
         with ThreadPoolExecutor(max_workers=threads) as pool:
             for a in range(0, len(todo), threads):  # a few meshes in memory at a time
                 chunk = todo[a : a + threads]
-                for g, mesh in zip(chunk, list(pool.map(self._mesh, chunk)), strict=True):
-                    out = self._rasterize(mesh)
+                for g, (mesh, sources) in zip(
+                    chunk, list(pool.map(self._mesh, chunk)), strict=True
+                ):
+                    out = self._rasterize(mesh, sources)
                     self._save(g, out)
                     self._keep(g, out)
         return len(todo)
@@ -192,12 +203,23 @@ class QualityEvaluator:
         while len(self._gbuffers) > self._cache_meshes:
             self._gbuffers.popitem(last=False)
 
-    def _rasterize(self, mesh: Mesh) -> list[_GBuffer]:
+    def _rasterize(self, mesh: Mesh, sources: NDArray[np.int64] | None = None) -> list[_GBuffer]:
+        """Pass 1 of every view; with ``sources`` the mesh samples an atlas whose texel t
+        is the trained texel ``sources[t]``, and the G-buffers name the trained texels."""
         s = SUPERSAMPLE
+        alpha = self._alpha
+        if sources is not None:
+            flat = self._alpha.reshape(-1)
+            alpha = np.where(sources >= 0, flat[np.maximum(sources, 0)], False).reshape(
+                self._alpha.shape
+            )
         out = []
         for cam in self.cameras:
-            frags = rasterize(mesh, cam.scaled(s), self._alpha)
-            blocks = to_blocks(np, frags.texel, s).reshape(cam.height * cam.width, s * s)
+            frags = rasterize(mesh, cam.scaled(s), alpha)
+            texel = frags.texel
+            if sources is not None:
+                texel = np.where(texel >= 0, sources[np.maximum(texel, 0)], -1).astype(np.int32)
+            blocks = to_blocks(np, texel, s).reshape(cam.height * cam.width, s * s)
             hit = np.flatnonzero((blocks >= 0).any(axis=1))
             b = blocks[hit].astype(np.int32)
             out.append(_GBuffer(hit, b, block_mean_directions(cam, hit, b, s)))

@@ -196,22 +196,28 @@ PRESETS: dict[str, TrainConfig] = {
         forward_width=504,
         # synthetic scenes too sample one voxel apart: faster at the same field PSNR
         # (benchmarks/bench_field.py --compare spacing; docs/training.md § Stages)
+        # synthetic fields at 224³ for 10,000 fine steps: the field is the ceiling of the
+        # mesh (lego at 400²: 160³ / 2,000 steps 27.69 dB, 160³ / 6,000 28.63, 224³ /
+        # 10,000 30.33; docs/results/training.md § The field); forward scenes keep 160³
         field=replace(
             _BASE.field,
             coarse_resolution=64,
-            resolution=160,
+            resolution=224,
             coarse_steps=400,
-            fine_steps=2000,
+            fine_steps=10000,
             step_voxels=1.0,
             # no TV on synthetic fields: the same PSNR, a faster field stage
             # (docs/training.md § Stages)
             tv_weight=0.0,
+            checkpoint_every=500,
         ),
+        forward_resolution=160,
         forward_fine_steps=600,
         forward_tv_weight=1e-5,
-        # the widest alone 3,000 steps, each join 1,000, the quantized phase 2,500: the
-        # narrow widths get final steps of their own; the baseline keeps its 5,500
-        texels=replace(_BASE.texels, steps_widest=3000, steps_per_width=1000, steps_final=2500),
+        # the widest alone 6,000 steps, each join 2,000, the quantized phase 5,000: the
+        # narrow widths get final steps of their own (twice the steps of 3,000 / 1,000 /
+        # 2,500: lego w16 +0.34, w64 +0.19 dB on the same field)
+        texels=replace(_BASE.texels, steps_widest=6000, steps_per_width=2000, steps_final=5000),
         smf=replace(_BASE.smf, steps=600, lr=3e-3),
     ),
     "paper": replace(

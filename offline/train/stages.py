@@ -66,7 +66,7 @@ def stage_fingerprints(data_dir: Path, config: TrainConfig, scene_type: str) -> 
         "texel_density": config.texel_density,
         "patch": config.patch,
         "forward_pseudo_views": config.forward_pseudo_views if forward else 0,
-        "surface_method": 6,  # bump when the extraction itself changes (cached surfaces)
+        "surface_method": 7,  # bump when the extraction itself changes (cached surfaces)
     }
     texels = {**surface, "texels": asdict(config.texels)}
     out = {

@@ -41,6 +41,7 @@ from skimage.measure import marching_cubes
 from nerfhub.errors import InputError
 from nerfhub.offline.data.camera import Camera
 from nerfhub.offline.data.dataset import Frame
+from nerfhub.offline.encode.layout import first_corners
 from nerfhub.offline.render.raster import rasterize
 from nerfhub.offline.scene.mesh import Mesh
 from nerfhub.offline.scene.patches import PatchLayout
@@ -424,4 +425,7 @@ def build_surface(
             f"cameras, fewer than the {min_faces} required — check the poses/bounds"
         )
     k = choose_patch(areas, texel_density) if patch is None else patch
-    return texel_atlas(vertices, faces[seen], k)
+    kept = faces[seen]
+    if k > 1:  # trained from the corner implicit texel addressing's decoder starts at
+        kept = first_corners(vertices, kept).astype(np.int32)
+    return texel_atlas(vertices, kept, k)

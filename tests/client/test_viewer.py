@@ -198,9 +198,10 @@ def test_implicit_texels_follow_the_decoded_triangle_order(page: Any, server: st
           };
         }"""
     )
-    # one vertex per index, in index order: triangle k is corners (0,1,2), (2,1,3), (3,0,1)
+    # one vertex per index, each triangle from its smallest index on (orientation kept):
+    # triangle k is corners (0,1,2), (1,3,2), (0,1,3)
     corners = [(0, 0, 0), (1, 0, 0), (0, 1, 0), (1, 1, 0)]
-    assert got["position"] == [c for i in (0, 1, 2, 2, 1, 3, 3, 0, 1) for c in corners[i]]
+    assert got["position"] == [c for i in (0, 1, 2, 1, 3, 2, 0, 1, 3) for c in corners[i]]
     assert not got["indexed"]
     # triangle k samples texel k of the 2x2 atlas, rows from the top (docs/formats.md)
     texel = [(0.25, 0.75), (0.75, 0.75), (0.25, 0.25)]
@@ -212,25 +213,34 @@ def test_implicit_texels_follow_the_decoded_triangle_order(page: Any, server: st
 def test_implicit_patches_get_the_corners_the_encoder_wrote(
     page: Any, server: str, patch: int
 ) -> None:
-    from nerfhub.offline.encode.layout import implicit_uvs
+    from nerfhub.offline.encode.layout import implicit_mesh
 
     open_viewer(page, server, "scene=small&view=test:0&bench=off")
-    n, width, height = 7, 16, 12
+    width, height = 16, 12
+    rng = np.random.default_rng(patch)
+    points = rng.standard_normal((9, 3)).astype(np.float32)
+    faces = np.array([[0, 1, 2], [5, 3, 4], [8, 2, 6], [7, 0, 3], [4, 8, 1], [6, 5, 7], [2, 1, 0]])
     got = page.evaluate(
-        """async ([n, w, h, k]) => {
+        """async ([points, faces, w, h, k]) => {
           const THREE = await import('three');
           const { implicitTexels } = await import('/client/src/loader.js');
           const g = new THREE.BufferGeometry();
-          g.setAttribute('position', new THREE.BufferAttribute(new Float32Array(9 * n), 3));
-          const uv = Array.from(implicitTexels(g, w, h, k).getAttribute('uv').array);
+          g.setAttribute('position', new THREE.BufferAttribute(new Float32Array(points), 3));
+          g.setIndex(faces);
+          const out = implicitTexels(g, w, h, k);
           let tooMany = null;
           try { implicitTexels(g, k + 1, k, k); } catch (e) { tooMany = e.message; }
-          return { uv, tooMany };
+          return {
+            position: Array.from(out.getAttribute('position').array),
+            uv: Array.from(out.getAttribute('uv').array),
+            tooMany,
+          };
         }""",
-        [n, width, height, patch],
+        [points.reshape(-1).tolist(), faces.reshape(-1).tolist(), width, height, patch],
     )
-    want = implicit_uvs(n, width, height, patch).reshape(-1)
-    np.testing.assert_allclose(got["uv"], want, atol=1e-7)
+    want = implicit_mesh(points, faces, width, height, patch)  # what the encoder assumed
+    np.testing.assert_allclose(got["position"], want.vertices.reshape(-1), atol=1e-6)
+    np.testing.assert_allclose(got["uv"], want.uvs.reshape(-1), atol=1e-7)
     assert f"with {patch}×{patch}-texel patches" in got["tooMany"]
 
 

@@ -3,6 +3,8 @@ coordinates whose decoded triangle k takes patch slot k of an atlas written in t
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -18,9 +20,11 @@ from nerfhub.offline.encode.encoders import (
 )
 from nerfhub.offline.encode.layout import (
     decode_positions,
+    draco_match,
     draco_order,
     encode_positions,
     face_slots,
+    first_corners,
     implicit_atlas,
     implicit_coders,
 )
@@ -131,18 +135,59 @@ def test_qt_0_needs_the_atlas_size_and_a_patch_layout() -> None:
 
 
 @pytest.mark.parametrize("patch", [2, 4])
-def test_patches_address_implicitly_with_the_sequential_coder(patch: int) -> None:
-    rep = one_texel_scene(seed=3, patch=patch)
-    assert implicit_coders(patch) == (0,)
-    reference = render(rep)
-    k = Knobs(16, 8, 10, 0, 9, 14, 0, 0)
+def test_patches_address_implicitly_with_the_edgebreaker(patch: int) -> None:
+    sphere = sphere_mesh(n=6)
+    faces = first_corners(sphere.vertices, sphere.faces)
+    tm = texel_atlas(sphere.vertices, faces, patch=patch)
+    rng = np.random.default_rng(3)
+    f = rng.integers(1, 256, (tm.atlas_height, tm.atlas_width, 8), dtype=np.uint8)
+    rep = Representation(
+        scene_type="synthetic",
+        mesh=tm.mesh,
+        atlas=FeatureAtlas(feat0=f[..., :4].copy(), feat1=f[..., 4:].copy()),
+        mlp=SlimmableMLP(MLPWeights.random(16, seed=1), (16,)),
+        patch=patch,
+    )
+    assert implicit_coders(patch) == (1,)
+    # trained from the edgebreaker's first corners, most triangles arrive unturned
+    _, turn = draco_match(rep.mesh, 6)
+    assert (turn == 0).mean() > 0.8
+    k = Knobs(16, 8, 10, 0, 9, 14, 0, 6)
     seen = client_view(rep, k)
-    assert psnr(render(seen), reference) >= 45.0  # only the positions are quantized
+    # profiling renders exactly what the client draws, resampled triangles included
     assert psnr(render(decoded_representation(rep, k)), render(seen)) >= 50.0
+    # the turned triangles' resampling is the only loss: random texels show it, bounded
+    assert psnr(render(seen), render(rep)) >= 30.0
+    # without the first corners, many more triangles are turned: the rule is doing work
+    plain = texel_atlas(sphere.vertices, sphere.faces, patch=patch)
+    _, plain_turn = draco_match(dataclasses.replace(rep, mesh=plain.mesh).mesh, 6)
+    assert (plain_turn == 0).mean() < (turn == 0).mean() - 0.2
     # the geometry is the smaller for it, as with one texel per triangle
     assert len(encode_variant(rep, k)["geometry"]) < len(
-        encode_variant(rep, Knobs(16, 8, 10, 0, 9, 14, 12, 0))["geometry"]
+        encode_variant(rep, Knobs(16, 8, 10, 0, 9, 14, 12, 6))["geometry"]
     )
-    # the edgebreaker starts triangles at other corners: refused, not scrambled
-    with pytest.raises(InputError, match="sequential coder"):
-        encode_variant(rep, Knobs(16, 8, 10, 0, 9, 14, 0, 6))
+    # the sequential coder starts triangles elsewhere: refused, not scrambled
+    with pytest.raises(InputError, match="edgebreaker"):
+        encode_variant(rep, Knobs(16, 8, 10, 0, 9, 14, 0, 0))
+
+
+def test_a_turned_triangle_samples_the_trained_texel_at_each_texels_point() -> None:
+    from nerfhub.offline.encode.layout import implicit_sources
+    from nerfhub.offline.scene.patches import PatchLayout
+
+    sphere = sphere_mesh(n=3)
+    tm = texel_atlas(sphere.vertices, sphere.faces, patch=3)
+    n = tm.mesh.n_faces
+    order = np.arange(n)
+    turn = np.zeros(n, np.int64)
+    turn[0], turn[3] = 1, 2
+    src = implicit_sources(tm.mesh, tm.atlas_width, tm.atlas_height, 3, order, turn)
+    layout = PatchLayout(n, 3, tm.atlas_width, tm.atlas_height)
+    texels = layout.texels_of_faces()
+    np.testing.assert_array_equal(src[texels[1]], texels[1])  # unturned: the same texels
+    bary = layout.texel_barycentrics()
+    for t, r in ((0, 1), (3, 2)):
+        # decoded vertex i is original vertex (i − r) mod 3: the same point of the triangle
+        want = layout.texel_at(np.full(len(bary), t), np.roll(bary, -r, axis=1))
+        np.testing.assert_array_equal(src[texels[t]], want)
+        assert not np.array_equal(src[texels[t]], texels[t])

@@ -371,10 +371,11 @@ def test_published_parts_encoded_in_threads_are_the_one_by_one_ones(
     from nerfhub.offline.publish.publisher import _PartWriter
 
     coders = VariantCosts(model, Memo(tmp_path / "m")).implicit_coders
+    level = 3 if 1 in coders else 0
     knobs = [
         # implicit texels: the atlas follows Draco's order of these very geometry bytes
-        Knobs(16, 4, 5, 1, 6, 11, 0, 3 if 1 in coders else 0),
-        Knobs(16, 4, 5, 1, 6, 12, 0, 0),  # the same texture knobs, another geometry
+        Knobs(16, 4, 5, 1, 6, 11, 0, level),
+        Knobs(16, 4, 5, 1, 6, 12, 0, level),  # the same texture knobs, another geometry
         Knobs(32, 6, 10, 0, 9, 12, 13, 1),
         Knobs(32, 6, 10, 0, 9, 12, 13, 1),
     ]

@@ -150,3 +150,35 @@ def test_frames_are_filtered_by_split() -> None:
     assert [f.image_name for f in rep.frames_of("test")] == ["test/r_0.png"]
     with pytest.raises(InputError, match="val"):
         rep.frames_of("val")
+
+
+def test_an_exported_patch_atlas_renders_as_the_representation(tmp_path: Path) -> None:
+    from nerfhub.offline.render.metrics import psnr
+    from nerfhub.offline.render.reference import SceneRenderer
+    from nerfhub.offline.scene.mesh import Mesh
+    from nerfhub.offline.train.surface import texel_atlas
+    from tests.offline.encode.test_encoders import sphere_mesh
+
+    sphere = sphere_mesh(n=6)
+    tm = texel_atlas(sphere.vertices, sphere.faces, patch=3)
+    rng = np.random.default_rng(4)
+    atlas = FeatureAtlas.from_float(rng.random((tm.atlas_height, tm.atlas_width, 8)), tm.used)
+    rep = Representation(
+        scene_type="forward",  # no axis swizzle: the OBJ's vertices are the mesh's
+        mesh=tm.mesh,
+        atlas=atlas,
+        mlp=SlimmableMLP(MLPWeights.random(16, seed=3), (16,)),
+        patch=3,
+    )
+    out = rep.export_mobilenerf(tmp_path / "mnerf")
+    obj = trimesh.load(out / "shape0.obj", process=False, force="mesh")
+    uv = np.asarray(obj.visual.uv, np.float32)
+    back = Mesh(np.asarray(obj.vertices, np.float32), uv, np.asarray(obj.faces, np.int32))
+    feats = FeatureAtlas(
+        feat0=np.asarray(Image.open(out / "shape0.pngfeat0.png")),
+        feat1=np.asarray(Image.open(out / "shape0.pngfeat1.png")),
+    )
+    cam = head_on_camera(size=96, distance=2.5)
+    want = SceneRenderer.for_variant(rep).render(cam).rgb
+    got = SceneRenderer(back, feats, rep.mlp.for_variant(16, 8)).render(cam).rgb
+    assert psnr(got, want) >= 45.0

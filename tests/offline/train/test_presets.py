@@ -69,10 +69,10 @@ def test_forward_scenes_train_a_shorter_fine_phase() -> None:
 
     cfg = preset("default")
     assert field_config(cfg, "forward").fine_steps == 600
-    assert field_config(cfg, "synthetic").fine_steps == cfg.field.fine_steps == 2000
+    assert field_config(cfg, "synthetic").fine_steps == cfg.field.fine_steps == 10000
     assert field_config(preset("tiny"), "forward").fine_steps == preset("tiny").field.fine_steps
     off = parse_override(cfg, "forward_fine_steps=none")
-    assert field_config(off, "forward").fine_steps == 2000
+    assert field_config(off, "forward").fine_steps == 10000
     fp, fp_off = (
         stage_fingerprints(Path("x"), cfg, "forward"),
         stage_fingerprints(Path("x"), off, "forward"),

@@ -415,3 +415,24 @@ def test_patches_beyond_the_texture_limit_stop_with_the_largest_that_fits() -> N
     with pytest.raises(PatchError, match=f"the largest that fits is {best}"):
         texel_atlas(verts, faces, patch=best + 1)
     assert texel_atlas(verts[:30], faces[:10], patch=best + 1).patch == best + 1
+
+
+def test_the_texel_density_sizes_the_patches_from_the_training_views() -> None:
+    space = SceneSpace.box(1.0)
+    views = [
+        camera_at(4.0 * np.array([np.cos(a), np.sin(a), 0.3]), np.zeros(3))
+        for a in np.linspace(0, 2 * np.pi, 4, endpoint=False)
+    ]
+    density = sphere_density(space)
+    surfaces = {
+        (scale, d): build_surface(
+            density, space, LEVEL, [c.scaled(scale) for c in views], patch=None, texel_density=d
+        )
+        for scale, d in ((1, 1.0), (1, 3.0), (4, 1.0))
+    }
+    base, denser, finer_views = surfaces[(1, 1.0)], surfaces[(1, 3.0)], surfaces[(4, 1.0)]
+    assert denser.patch > base.patch
+    assert finer_views.patch > base.patch  # 4× the pixels per side: larger patches
+    for tm in (denser, finer_views):
+        assert tm.atlas_width * tm.atlas_height > base.atlas_width * base.atlas_height
+        assert tm.used.sum() == tm.mesh.n_faces * tm.patch * (tm.patch + 1) // 2
