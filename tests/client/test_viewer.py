@@ -361,6 +361,7 @@ def test_browser_matches_the_reference_renderer(
 ) -> None:
     vid = _pick(viewer_store)[which]
     rep, _ = load_variant(viewer_store, "small", vid)
+    assert rep.patch == 2  # a patch atlas, through encoders, store, viewer and renderer
     renderer = SceneRenderer.for_variant(rep, width=rep.widths[-1], bits=8)
     frames = rep.frames_of("test")
     scores = []

@@ -19,10 +19,13 @@ def small_scene(root: Path) -> Path:
 
 
 def small_config() -> TrainConfig:
-    """The tiny preset cut down to seconds: enough to learn, small enough for CI."""
+    """The tiny preset cut down to seconds: enough to learn, small enough for CI, with 2×2
+    texel patches (the tiny scene's own pixels would ask for one texel per triangle), so
+    every test of a trained scene covers patches."""
     base = preset("tiny")
     return replace(
         base,
+        patch=2,
         field=replace(
             base.field,
             coarse_resolution=24,
@@ -51,6 +54,11 @@ def small_overrides() -> list[str]:
     ``small_config()``."""
     base, small = preset("tiny"), small_config()
     out: list[str] = []
+    for f in fields(small):
+        if f.name not in ("field", "texels", "smf") and getattr(small, f.name) != getattr(
+            base, f.name
+        ):
+            out += ["--set", f"{f.name}={getattr(small, f.name)}"]
     for section in ("field", "texels", "smf"):
         old, new = getattr(base, section), getattr(small, section)
         for f in fields(new):
