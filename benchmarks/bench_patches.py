@@ -1,12 +1,13 @@
 """One texel per triangle against texel patches, seen at 800×800 (docs/results/training.md).
 
 Run: ``.venv/bin/python benchmarks/bench_patches.py --old REP_DIR --new REP_DIR
-[--data ../shared/data/nerf_synthetic_800/lego] [--every 8] [--crop-views 0,8,16]``.
+[--data ../shared/data/nerf_synthetic_800/lego] [--every 1] [--crop-views 0,1,2]``.
 
 Both representations (``nerfhub train --out DIR`` writes ``DIR/model``; train the old one with
 ``--set patch=1``) are rendered at width 64, 8 bits, by the reference renderer at the
-cameras of ``--data`` (lego's original 800×800 renders), every ``--every``-th test view,
-and scored against its images. Writes ``benchmarks/results/patches.json`` and
+cameras of ``--data`` (lego's original 800×800 renders, whose test split holds the 25
+every-8th views r_0, r_8, …), every ``--every``-th of its test views, and scored against
+its images. Writes ``benchmarks/results/patches.json`` and
 ``docs/results/training-lego-800-crops.png``: for each of ``--crop-views``, a 256×256 crop
 around the object's centre of ground truth | old | new.
 """
@@ -46,8 +47,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument(
         "--data", type=Path, default=ROOT.parent / "shared" / "data" / "nerf_synthetic_800" / "lego"
     )
-    ap.add_argument("--every", type=int, default=8)
-    ap.add_argument("--crop-views", default="0,8,16")
+    ap.add_argument("--every", type=int, default=1)
+    ap.add_argument("--crop-views", default="0,1,2", help="test-split indices (r_0, r_8, r_16)")
     args = ap.parse_args(argv)
     test = load_dataset(args.data, splits=("test",)).split("test")
     assert test.images is not None

@@ -52,11 +52,14 @@ def nerfhub(*args: str) -> str:
     return res.stdout
 
 
-def render_score(rep: Path, data: Path, out: Path, width: int, every: int) -> dict[str, Any]:
+def render_score(
+    rep: Path, data: Path, out: Path, width: int, every: int, *native: str
+) -> dict[str, Any]:
     target = out / f"w{width}"
     if not (target / "scores.json").exists():
         nerfhub(
             "render",
+            *native,
             "--rep",
             str(rep),
             "--data",
@@ -97,7 +100,10 @@ def run_scene(name: str, out_root: Path) -> dict[str, Any]:
         for w in (16, 64)
     }
     if name in DATA_800 and DATA_800[name].exists():
-        at800 = render_score(out / "model", DATA_800[name], renders / "model-800", 64, every)
+        # every view of the 800² copy (it holds only the 25 every-8th test views), at 800²
+        at800 = render_score(
+            out / "model", DATA_800[name], renders / "model-800", 64, 1, "--native"
+        )
         result["model_800"] = {"64": at800["psnr_db"], "ssim": at800["ssim"]}
     base = render_score(out / "baseline", data, renders / "baseline", 16, every)
     result["baseline"] = {"16": base["psnr_db"], "ssim": base["ssim"]}

@@ -62,6 +62,12 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
         action="store_true",
         help="with --data: also print PSNR/SSIM against the dataset's images (scores.json)",
     )
+    render.add_argument(
+        "--native",
+        action="store_true",
+        help="with --data: render and score at the dataset's own resolution (default: at the "
+        "resolution the representation was trained at, the dataset's images downscaled to it)",
+    )
     render.set_defaults(handler=run)
 
 
@@ -77,6 +83,8 @@ def run(args: argparse.Namespace) -> int:
 
     if args.score and args.data is None:
         raise InputError("--score needs --data DATA_DIR (the ground-truth images)")
+    if args.native and args.data is None:
+        raise InputError("--native needs --data DATA_DIR (whose resolution to render at)")
     depth: int = args.bits
     if args.rep is not None:
         if args.store is not None:
@@ -104,6 +112,7 @@ def run(args: argparse.Namespace) -> int:
             bits=depth,
             data=args.data,
             score=args.score,
+            native=args.native,
             progress=bars.counter("rendering", "view"),
         )
     print(

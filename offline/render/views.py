@@ -83,15 +83,18 @@ def render_views(
     bits: int = 8,
     data: Path | None = None,
     score: bool = False,
+    native: bool = False,
     progress: Callable[[int, int], None] | None = None,
 ) -> RenderedViews:
     """Render every ``every``-th view of ``split`` at MLP ``width`` (None: the widest) and
     feature bit depth ``bits`` into ``out``; cameras from ``data`` when given, else the
     representation's own (``label`` names the representation in errors, ``source`` in
-    ``render.json``). ``score`` (needs ``data``) scores the renders against its images."""
+    ``render.json``). ``score`` (needs ``data``) scores the renders against its images.
+    ``data``'s images are taken at the resolution the representation was trained at, or with
+    ``native`` at their own (a 400²-trained scene scored at 800² against the originals)."""
     targets: NDArray[np.float32] | None = None
     if data is not None:
-        factor = matching_downscale(data, rep.frames, split)
+        factor = 1 if native else matching_downscale(data, rep.frames, split)
         ds = load_dataset(data, splits=(split,), load_images=score, downscale=factor)
         views = ds.split(split)
         frames = views.frames

@@ -1,6 +1,7 @@
 """Training presets: one frozen base, each preset a named ``dataclasses.replace`` of it.
 
-``tiny``    the built-in scene at its own 100×100, in minutes on a CPU; tests, demo.
+``tiny``    the built-in scene as the demo renders it (200×200), in minutes on a CPU; the
+            demo, and cut down further, the tests.
 ``default`` synthetic scenes at their own resolution up to 400×400, forward-facing at
             504×378 (LLFF's ``images_8``), on a CPU (training times and PSNRs:
             docs/results/training.md).
@@ -170,14 +171,17 @@ PRESETS: dict[str, TrainConfig] = {
         preset="tiny",
         synthetic_width=None,
         forward_width=None,
+        # 128³ for 1,200 fine steps: the demo's built-in scene at 200² looks right in the
+        # viewer's 800×800 canvas (64³ / 250 steps: a 19 dB field, 26 dB model on its test
+        # view; this: 29 dB, 29 dB; docs/results/training.md § The demo's scene)
         field=replace(
             _BASE.field,
-            coarse_resolution=32,
-            resolution=64,
-            coarse_steps=150,
-            fine_steps=250,
+            coarse_resolution=48,
+            resolution=128,
+            coarse_steps=300,
+            fine_steps=1200,
             batch_rays=2048,
-            checkpoint_every=100,
+            checkpoint_every=300,
         ),
         texels=replace(
             _BASE.texels,

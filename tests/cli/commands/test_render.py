@@ -112,3 +112,15 @@ def test_render_with_data_matches_the_representations_resolution(
     res = nerfhub("render", "--rep", rep, "--data", builtin_dir, "--score", "--out", out)
     assert res.returncode == 0, res.stderr
     assert np.asarray(Image.open(out / "test" / "r_0.png")).shape == (12, 12, 3)
+    # --native: at the dataset's own resolution, scored against its full-size images
+    full = tmp_path / "full"
+    res = nerfhub(
+        "render", "--rep", rep, "--data", builtin_dir, "--score", "--native", "--out", full
+    )
+    assert res.returncode == 0, res.stderr
+    assert np.asarray(Image.open(full / "test" / "r_0.png")).shape == (24, 24, 3)
+    assert json.loads((full / "scores.json").read_text())["psnr_db"] > 0
+    res = nerfhub("render", "--rep", rep, "--native", "--out", tmp_path / "x")
+    assert res.returncode == 2
+    assert "--native needs --data" in res.stderr
+    assert not (tmp_path / "x").exists()
