@@ -8,7 +8,7 @@ Both representations (``nerfhub train --out DIR`` writes ``DIR/model``; train th
 cameras of ``--data`` (lego's original 800×800 renders, whose test split holds the 25
 every-8th views r_0, r_8, …), every ``--every``-th of its test views, and scored against
 its images. Writes ``benchmarks/results/patches.json`` and
-``docs/results/training-lego-800-crops.png``: for each of ``--crop-views``, a 256×256 crop
+``docs/results/training-lego-800-crops.jpg``: for each of ``--crop-views``, a 256×256 crop
 around the object's centre of ground truth | old | new.
 """
 
@@ -90,8 +90,10 @@ def main(argv: list[str] | None = None) -> int:
     text = json.dumps(result, indent=1) + "\n"
     out.write_text(text.replace(str(ROOT.parent) + "/", "../").replace(str(ROOT) + "/", ""))
     grid = np.concatenate(rows, axis=0)
-    png = ROOT / "docs" / "results" / "training-lego-800-crops.png"
-    Image.fromarray((np.clip(grid, 0.0, 1.0) * 255.0 + 0.5).astype(np.uint8)).save(png)
+    figure = ROOT / "docs" / "results" / "training-lego-800-crops.jpg"
+    Image.fromarray((np.clip(grid, 0.0, 1.0) * 255.0 + 0.5).astype(np.uint8)).save(
+        figure, quality=92
+    )
     print(
         json.dumps({k: {"psnr_db": result[k]["psnr_db"], "ssim": result[k]["ssim"]} for k in reps})
     )
