@@ -363,11 +363,9 @@ def first_corners(vertices: NDArray[np.floating], faces: NDArray[np.integer]) ->
         np.zeros((3 * n, 2), np.float32),
         np.arange(3 * n, dtype=np.int32).reshape(n, 3),
     )
-    points, dec = decode_positions(encode_positions(soup, 14, 6))
-    original = soup.vertices[soup.faces]
-    order = match_faces(original, points[dec])
+    order, matched = draco_match(soup, 6)
     turn = np.zeros(n, np.int64)
-    turn[order] = turns(original[order], points[dec])
+    turn[order] = matched
     # decoded vertex 0 is original vertex (−r) mod 3: start the original there
     start = (-turn) % 3
     return np.take_along_axis(f, (start[:, None] + np.arange(3)[None]) % 3, axis=1)
@@ -380,15 +378,12 @@ def quantized_original(mesh: Mesh, qp: int) -> Mesh:
     is profiled without the permutation."""
     data = encode_positions(mesh, qp, 6)
     points, faces = decode_positions(data)
-    order = draco_order(mesh, 6, data)
+    order, turn = draco_match(mesh, 6, data)
     verts = np.array(mesh.vertices[mesh.faces], np.float32)  # (F, 3, 3)
     uvs = np.asarray(mesh.uvs[mesh.faces], np.float32)  # (F, 3, 2)
-    dec = points[faces]  # (Fd, 3, 3), decoded order
-    # each decoded triangle rotated to start at its original's first vertex
-    rolled = np.stack([np.roll(dec, -r, axis=1) for r in range(3)], axis=1)  # (Fd, 3, 3, 3)
-    err = ((rolled - verts[order][:, None]) ** 2).sum(axis=(2, 3))  # (Fd, 3)
-    best = np.argmin(err, axis=1)
-    verts[order] = rolled[np.arange(len(order)), best]
+    # each decoded triangle turned back to start at its original's first vertex
+    back = (turn[:, None] + np.arange(3)[None]) % 3
+    verts[order] = np.take_along_axis(points[faces], back[:, :, None], axis=1)
     keep = np.zeros(mesh.n_faces, bool)
     keep[order] = True  # a triangle Draco dropped (degenerate at qp) is not drawn
     n = int(keep.sum())

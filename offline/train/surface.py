@@ -342,14 +342,7 @@ def texel_neighbours(surface: TexelMesh) -> NDArray[np.int32]:
     return np.unique(np.sort(out, axis=1), axis=0).astype(np.int32)
 
 
-# -- 4. per-triangle positions -------------------------------------------------------------
-def face_centroids(mesh: Mesh) -> F64:
-    """(F, 3) world centroid of every triangle (where to sample the field to initialize
-    each triangle's texel features)."""
-    return mesh.vertices.astype(np.float64)[mesh.faces].mean(axis=1)
-
-
-# -- 5. the whole stage --------------------------------------------------------------------
+# -- 4. the whole stage --------------------------------------------------------------------
 #: NDC depth of the backdrop of forward-facing scenes (z' = 0.95 is ~40× the near plane)
 BACKDROP_NDC_Z = 0.95
 #: the backdrop's half-width and half-height as multiples of the box's: a training or test

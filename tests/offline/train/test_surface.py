@@ -19,7 +19,6 @@ from nerfhub.offline.train.surface import (
     TexelMesh,
     build_surface,
     extract_surface,
-    face_centroids,
     texel_atlas,
     visible_faces,
 )
@@ -259,13 +258,6 @@ def test_texel_atlas_gives_each_triangle_its_own_texel(
     assert tm.used.shape == (ha, wa)
     assert tm.used.sum() == n
     assert np.all(tm.used.reshape(-1)[texel])
-
-
-def test_face_centroids(sphere: tuple[np.ndarray, np.ndarray]) -> None:
-    tm = texel_atlas(*sphere)
-    c = face_centroids(tm.mesh)
-    assert c.shape == (tm.mesh.n_faces, 3)
-    np.testing.assert_allclose(c, sphere[0][sphere[1]].astype(np.float64).mean(axis=1))
 
 
 def test_texel_atlas_rejects_bad_triangles() -> None:
